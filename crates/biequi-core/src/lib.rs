@@ -1,0 +1,1 @@
+//! BiEquiFormer inference engine (see docs/MODEL.md).

@@ -1,0 +1,1 @@
+//! Synthetic indoor scan-pair generator.

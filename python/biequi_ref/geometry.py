@@ -1,0 +1,174 @@
+"""Index geometry in float64: equivariant subsampling, k-NN, patches, weighted Kabsch (docs/MODEL.md §2, §3, §7, §9).
+
+Nothing here is learned and nothing needs gradients, so a pair's geometry is computed once (`prepare_cloud`)
+and reused, e.g. across training epochs.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import List
+
+import numpy as np
+import torch
+
+from .config import ModelConfig
+
+
+class GeometryError(ValueError):
+    """Input a model cannot run on (empty, non-finite or too small a cloud)."""
+
+
+def check_cloud(points: np.ndarray, what: str) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise GeometryError(f"{what}: expected an (N, 3) array, got shape {points.shape}")
+    if len(points) == 0:
+        raise GeometryError(f"{what}: the cloud is empty")
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise GeometryError(f"{what}: point {int(np.argmax(bad))} is not finite")
+    return points
+
+
+def visit_order(points: np.ndarray) -> np.ndarray:
+    """Indices by squared distance to the centroid, ties by index (points are already centred)."""
+    key = np.einsum("ij,ij->i", points, points)
+    return np.argsort(key, kind="stable")
+
+
+def radius_subsample(points: np.ndarray, candidates: np.ndarray, radius: float) -> np.ndarray:
+    """Greedy Poisson-disk subsampling: visit `candidates` in order, keep a point when no kept point lies
+    at squared distance < radius². A hash grid of cell `radius` only accelerates the test."""
+    r2 = radius * radius
+    cells: dict = {}
+    kept: List[int] = []
+    for idx in candidates.tolist():
+        p = points[idx]
+        c = np.floor(p / radius).astype(np.int64)
+        near = False
+        for dx in (-1, 0, 1):
+            for dy in (-1, 0, 1):
+                for dz in (-1, 0, 1):
+                    for q in cells.get((c[0] + dx, c[1] + dy, c[2] + dz), ()):
+                        d = points[q] - p
+                        if d @ d < r2:
+                            near = True
+                            break
+                    if near:
+                        break
+                if near:
+                    break
+            if near:
+                break
+        if not near:
+            kept.append(idx)
+            cells.setdefault((c[0], c[1], c[2]), []).append(idx)
+    return np.asarray(kept, dtype=np.int64)
+
+
+def knn(queries: torch.Tensor, supports: torch.Tensor, k: int, chunk: int = 256) -> torch.Tensor:
+    """(Q, min(k, S)) indices of the nearest supports, ascending squared distance, ties by support index."""
+    k = min(k, supports.shape[0])
+    out = []
+    for start in range(0, queries.shape[0], chunk):
+        q = queries[start:start + chunk]
+        d = ((q[:, None, :] - supports[None, :, :]) ** 2).sum(-1)
+        out.append(torch.sort(d, dim=1, stable=True).indices[:, :k])
+    return torch.cat(out, 0)
+
+
+@dataclass
+class CloudGeometry:
+    """Everything about one cloud that depends on coordinates only (float64, centred)."""
+
+    centroid: torch.Tensor          # (3,) mean of the input, subtracted from all points
+    points: torch.Tensor            # (N, 3) centred input
+    level_indices: List[torch.Tensor]   # per level: input indices in kept order
+    level_points: List[torch.Tensor]    # per level: (N_l, 3)
+    down_neighbors: List[torch.Tensor]  # per level: (N_l, k) into the previous level (input for level 0)
+    self_neighbors: List[torch.Tensor]  # per level: (N_l, k) into the same level
+    up_neighbors: List[torch.Tensor]    # per level l < L-1: (N_l,) nearest point of level l+1
+    patches: torch.Tensor           # (N_s, patch_size) dense positions, -1 padded
+    patch_counts: torch.Tensor      # (N_s,)
+
+    @property
+    def superpoints(self) -> torch.Tensor:
+        return self.level_points[-1]
+
+
+def prepare_cloud(points, config: ModelConfig, what: str = "cloud") -> CloudGeometry:
+    pts = check_cloud(points, what)
+    centroid = pts.mean(axis=0)
+    pts = pts - centroid
+    order = visit_order(pts)
+    indices, candidates = [], order
+    for level in range(config.num_levels):
+        kept = radius_subsample(pts, candidates, config.voxel_size * 2.0 ** level)
+        if len(kept) < 2:
+            raise GeometryError(f"{what}: level {level} keeps {len(kept)} point(s); at least 2 are needed")
+        indices.append(kept)
+        candidates = kept
+    if len(indices[-1]) < 4:
+        raise GeometryError(f"{what}: only {len(indices[-1])} superpoints; at least 4 are needed")
+    points_t = torch.from_numpy(pts)
+    level_idx = [torch.from_numpy(i) for i in indices]
+    level_pts = [points_t[i] for i in level_idx]
+    down, selfn, up = [], [], []
+    for level in range(config.num_levels):
+        support = points_t if level == 0 else level_pts[level - 1]
+        down.append(knn(level_pts[level], support, config.knn))
+        selfn.append(knn(level_pts[level], level_pts[level], config.knn))
+        if level < config.num_levels - 1:
+            up.append(knn(level_pts[level], level_pts[level + 1], 1)[:, 0])
+    patches, counts = build_patches(level_pts[config.dense_level], level_pts[-1], config.patch_size)
+    return CloudGeometry(torch.from_numpy(centroid), points_t, level_idx, level_pts, down, selfn, up,
+                         patches, counts)
+
+
+def build_patches(dense: torch.Tensor, superpoints: torch.Tensor, patch_size: int):
+    """Every dense point joins its nearest superpoint; a patch keeps its `patch_size` nearest members."""
+    owner = knn(dense, superpoints, 1)[:, 0]
+    dist = ((dense - superpoints[owner]) ** 2).sum(-1)
+    n_s = superpoints.shape[0]
+    patches = torch.full((n_s, patch_size), -1, dtype=torch.long)
+    counts = torch.zeros(n_s, dtype=torch.long)
+    # Sort by (owner, distance, index): stable sorts from the least significant key up.
+    order = torch.sort(dist, stable=True).indices
+    order = order[torch.sort(owner[order], stable=True).indices]
+    owners_sorted = owner[order]
+    for s in range(n_s):
+        members = order[owners_sorted == s][:patch_size]
+        patches[s, :len(members)] = members
+        counts[s] = len(members)
+    return patches, counts
+
+
+def kabsch(src: torch.Tensor, ref: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Weighted, reflection-corrected Procrustes (float64): T (4, 4) with ref ≈ R·src + t."""
+    src, ref, w = src.double(), ref.double(), weights.double()
+    w = torch.clamp(w, min=0.0)
+    w = w / (w.sum() + 1e-5)
+    total = w.sum()
+    c_s = (w[:, None] * src).sum(0) / total
+    c_r = (w[:, None] * ref).sum(0) / total
+    h = ((src - c_s) * w[:, None]).T @ (ref - c_r)
+    u, _, vt = torch.linalg.svd(h)
+    v = vt.T
+    d = torch.det(v @ u.T)
+    sign = 1.0 if d >= 0 else -1.0
+    rot = v @ torch.diag(torch.tensor([1.0, 1.0, sign], dtype=torch.float64)) @ u.T
+    t = c_r - rot @ c_s
+    out = torch.eye(4, dtype=torch.float64)
+    out[:3, :3] = rot
+    out[:3, 3] = t
+    return out
+
+
+def apply(transform: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    return points @ transform[:3, :3].T + transform[:3, 3]
+
+
+def translation(t: torch.Tensor) -> torch.Tensor:
+    out = torch.eye(4, dtype=torch.float64)
+    out[:3, 3] = t
+    return out
