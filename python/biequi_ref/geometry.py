@@ -100,6 +100,11 @@ def prepare_cloud(points, config: ModelConfig, what: str = "cloud") -> CloudGeom
     pts = check_cloud(points, what)
     centroid = pts.mean(axis=0)
     pts = pts - centroid
+    spread = np.sqrt(np.clip(np.linalg.eigvalsh(pts.T @ pts / len(pts)), 0.0, None))   # ascending
+    if spread[1] < 0.5 * config.voxel_size:
+        raise GeometryError(f"{what}: the cloud is collinear at the model's resolution (second principal "
+                            f"extent {spread[1]:.3g} m < {0.5 * config.voxel_size:.3g} m); the rotation about "
+                            f"its axis is undetermined")
     order = visit_order(pts)
     indices, candidates = [], order
     for level in range(config.num_levels):

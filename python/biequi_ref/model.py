@@ -188,6 +188,7 @@ class BiEquiFormer(nn.Module):
                                                           log_p[0, :int(mx[0]), -1:]], 1),
                                                torch.cat([log_p[0, -1:, :int(my[0])], log_p[0, -1:, -1:]], 1)], 0)
             t["fine.ref"], t["fine.src"], t["fine.scores"] = ref_pos, src_pos, weights
+            t["fine.all_log_p"] = [log_p[k, :int(mx[k]), :int(my[k])] for k in range(len(ci))]
         t_centred = matching.local_to_global(dense_x[ref_pos], dense_y[src_pos], weights,
                                              groups, cfg)
         transform = geometry.translation(gx.centroid) @ t_centred @ geometry.translation(-gy.centroid)

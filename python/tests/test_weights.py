@@ -1,0 +1,98 @@
+"""Export → load reproduces a model exactly; every kind of broken weight file is rejected by name."""
+import json
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file, save_file
+
+from biequi_ref import config
+from biequi_ref.synthetic import overlapping_pair
+from biequi_ref.weights import WeightsError, load_model, random_model, save_model
+
+
+@pytest.fixture(scope="module")
+def saved(tmp_path_factory):
+    path = tmp_path_factory.mktemp("w") / "tiny.safetensors"
+    model = random_model(config.tiny(), seed=9)
+    save_model(model, path, name="test")
+    return model, path
+
+
+def rewrite(src, dst, tensors=None, metadata=None):
+    from safetensors import safe_open
+    with safe_open(str(src), framework="pt") as f:
+        meta = dict(f.metadata())
+    state = load_file(str(src))
+    if tensors:
+        tensors(state)
+    if metadata:
+        metadata(meta)
+    save_file(state, str(dst), metadata=meta)
+
+
+def test_roundtrip_reproduces_outputs_exactly(saved):
+    model, path = saved
+    loaded = load_model(path)
+    for (k, a), (k2, b) in zip(model.state_dict().items(), loaded.state_dict().items()):
+        assert k == k2 and torch.equal(a, b), k
+    ref, src, _ = overlapping_pair(seed=1, n_points=1500)
+    a, b = model.register(ref, src), loaded.register(ref, src)
+    assert np.array_equal(a.transform, b.transform)
+    assert np.array_equal(a.ref_indices, b.ref_indices) and np.array_equal(a.scores, b.scores)
+
+
+def test_metadata_describes_the_model(saved):
+    _, path = saved
+    from safetensors import safe_open
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata()
+    assert meta["format_version"] == "1" and meta["architecture"] == "biequiformer"
+    assert config.ModelConfig.from_json(meta["config"]) == config.tiny()
+
+
+def test_wrong_shape_names_the_tensor(saved, tmp_path):
+    _, path = saved
+    bad = tmp_path / "bad.safetensors"
+    rewrite(path, bad, tensors=lambda s: s.__setitem__("fine.gram.weight", torch.zeros(3, 3)))
+    with pytest.raises(WeightsError, match=r"fine\.gram\.weight.*shape \(3, 3\), expected \(8, 16\)"):
+        load_model(bad)
+
+
+def test_missing_and_unused_tensors_are_named(saved, tmp_path):
+    _, path = saved
+    bad = tmp_path / "missing.safetensors"
+    rewrite(path, bad, tensors=lambda s: s.pop("transformer.out_proj.bias"))
+    with pytest.raises(WeightsError, match=r"missing tensor transformer\.out_proj\.bias"):
+        load_model(bad)
+    extra = tmp_path / "extra.safetensors"
+    rewrite(path, extra, tensors=lambda s: s.__setitem__("backbone.stray", torch.zeros(2)))
+    with pytest.raises(WeightsError, match=r"never uses: backbone\.stray"):
+        load_model(extra)
+
+
+def test_wrong_dtype_version_and_architecture(saved, tmp_path):
+    _, path = saved
+    cases = {
+        "dtype": dict(tensors=lambda s: s.__setitem__("fine.dustbin", torch.ones(1, dtype=torch.float64))),
+        "version": dict(metadata=lambda m: m.__setitem__("format_version", "2")),
+        "arch": dict(metadata=lambda m: m.__setitem__("architecture", "geotransformer")),
+        "config": dict(metadata=lambda m: m.__setitem__("config", json.dumps({"knn": 3}))),
+    }
+    expected = {"dtype": r"fine\.dustbin has dtype", "version": "format_version '2'",
+                "arch": "architecture 'geotransformer'", "config": "invalid config"}
+    for name, kw in cases.items():
+        bad = tmp_path / f"{name}.safetensors"
+        rewrite(path, bad, **kw)
+        with pytest.raises(WeightsError, match=expected[name]):
+            load_model(bad)
+
+
+def test_corrupt_file_is_an_error(saved, tmp_path):
+    _, path = saved
+    data = path.read_bytes()
+    for i, blob in enumerate([b"", b"garbage", data[: len(data) // 2], b"\xff" * 8 + data[8:]]):
+        bad = tmp_path / f"corrupt{i}.safetensors"
+        bad.write_bytes(blob)
+        with pytest.raises(WeightsError):
+            load_model(bad)
