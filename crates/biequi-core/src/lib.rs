@@ -1,1 +1,49 @@
-//! BiEquiFormer inference engine (see docs/MODEL.md).
+//! # biequi-core: the BiEquiFormer inference engine
+//!
+//! Global point-cloud registration with a bi-equivariant transformer, on the CPU, number for number as
+//! specified in `docs/MODEL.md`. One obvious call:
+//!
+//! ```
+//! use biequi_core::{ModelConfig, ModelWeights, Registrar};
+//! // Trained weights: `Registrar::from_file("model.safetensors")?`. Here: a seeded random model.
+//! let reg = Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 0))?;
+//! let mut rng = biequi_core::SplitMix64::new(5);
+//! let reference: Vec<[f64; 3]> =
+//!     (0..2000).map(|_| [rng.uniform() * 2.0, rng.uniform() * 2.0, rng.uniform()]).collect();
+//! let source = reference.clone();
+//! match reg.register(&reference, &source) {
+//!     Ok(r) => assert_eq!(r.t_ref_src[3], [0.0, 0.0, 0.0, 1.0]),
+//!     Err(biequi_core::Error::NoCorrespondences { .. }) => {} // possible with random weights
+//!     Err(e) => panic!("{e}"),
+//! }
+//! # Ok::<(), biequi_core::Error>(())
+//! ```
+//!
+//! The pieces stay public for research use: [`geometry`] (subsampling, k-NN, patches, Kabsch),
+//! [`layers`], [`backbone`], [`transformer`], [`matching`] (coarse matching, Sinkhorn, mutual top-k),
+//! [`lgr`], and [`Model::run`] which returns a [`Trace`] of every stage.
+//!
+//! Precision: geometry is float64, features float32. Parallelism: rayon; results do not depend on the
+//! thread count (all parallel work is split into fixed-size, independently computed pieces).
+#![warn(missing_docs)]
+
+pub mod backbone;
+pub mod config;
+pub mod error;
+pub mod geometry;
+pub mod io;
+pub mod layers;
+pub mod lgr;
+pub mod matching;
+pub mod model;
+pub mod registrar;
+pub mod tensor;
+pub mod transformer;
+pub mod weights;
+
+pub use config::ModelConfig;
+pub use error::{Cloud, Degeneracy, Error, Result, WeightsError};
+pub use geometry::{Point, Rigid};
+pub use model::{Model, Timings, Trace};
+pub use registrar::{Correspondence, RegisterOptions, Registrar, Registration};
+pub use weights::{ModelWeights, SplitMix64};

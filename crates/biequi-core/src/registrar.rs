@@ -1,0 +1,272 @@
+//! The one obvious call: [`Registrar::register`].
+
+use std::path::Path;
+use std::time::Instant;
+
+use crate::error::{Cloud, Degeneracy, Error, Result, WeightsError};
+use crate::geometry::{centroid, covariance_eigenvalues, Point, Rigid};
+use crate::model::{Model, RunParams, Timings, Trace};
+use crate::weights::ModelWeights;
+use crate::ModelConfig;
+
+/// Options of one registration. Every field defaults to `None`, meaning "use the model's value".
+///
+/// ```
+/// let o = biequi_core::RegisterOptions::default().with_threads(2).with_voxel_size(0.05);
+/// assert_eq!(o.threads, Some(2));
+/// ```
+#[derive(Debug, Clone, Default, PartialEq)]
+#[non_exhaustive]
+pub struct RegisterOptions {
+    /// Voxel size of the input data in the input's units. `None` (default): the data is at the model's
+    /// training scale (`config.voxel_size`, metres on 3DMatch-like scans). Otherwise the engine scales
+    /// the inputs by `config.voxel_size / voxel_size` and scales the translation back — exact, since the
+    /// model uses no other absolute length.
+    pub voxel_size: Option<f64>,
+    /// Coarse top-K. Default: `config.num_correspondences` (256 for `small`).
+    pub num_correspondences: Option<usize>,
+    /// Sinkhorn iterations. Default: `config.sinkhorn_iterations` (100 for `small`).
+    pub sinkhorn_iterations: Option<usize>,
+    /// LGR inlier radius in the input's units. Default: `config.acceptance_radius` (0.1 m) scaled like
+    /// `voxel_size`.
+    pub acceptance_radius: Option<f64>,
+    /// Worker threads. `None` (default): the current rayon pool (the global pool unless called inside
+    /// `ThreadPool::install`). `Some(n)`: a pool of n threads for this call. Results do not depend on the
+    /// thread count (bitwise identical; tested for 1 and 2 threads).
+    pub threads: Option<usize>,
+}
+
+impl RegisterOptions {
+    /// Set [`RegisterOptions::voxel_size`].
+    pub fn with_voxel_size(mut self, v: f64) -> Self {
+        self.voxel_size = Some(v);
+        self
+    }
+    /// Set [`RegisterOptions::num_correspondences`].
+    pub fn with_num_correspondences(mut self, k: usize) -> Self {
+        self.num_correspondences = Some(k);
+        self
+    }
+    /// Set [`RegisterOptions::sinkhorn_iterations`].
+    pub fn with_sinkhorn_iterations(mut self, n: usize) -> Self {
+        self.sinkhorn_iterations = Some(n);
+        self
+    }
+    /// Set [`RegisterOptions::acceptance_radius`].
+    pub fn with_acceptance_radius(mut self, r: f64) -> Self {
+        self.acceptance_radius = Some(r);
+        self
+    }
+    /// Set [`RegisterOptions::threads`].
+    pub fn with_threads(mut self, n: usize) -> Self {
+        self.threads = Some(n);
+        self
+    }
+}
+
+/// One fine correspondence, in the caller's indices and coordinates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Correspondence {
+    /// Index into the reference input.
+    pub ref_index: usize,
+    /// Index into the source input.
+    pub src_index: usize,
+    /// The reference point (input coordinates).
+    pub ref_point: [f64; 3],
+    /// The source point (input coordinates).
+    pub src_point: [f64; 3],
+    /// Fine matching score in (0, 1].
+    pub score: f32,
+    /// Whether it is an inlier of the final transform.
+    pub inlier: bool,
+}
+
+/// The result of [`Registrar::register`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Registration {
+    /// `T_ref_src` (row-major homogeneous 4×4): `x_ref ≈ R · y_src + t`.
+    pub t_ref_src: [[f64; 4]; 4],
+    /// Pooled fine correspondences (coarse-pair order).
+    pub correspondences: Vec<Correspondence>,
+    /// Correspondences within the acceptance radius under `t_ref_src`.
+    pub inlier_count: usize,
+    /// `inlier_count / correspondences.len()`.
+    pub inlier_ratio: f64,
+    /// Superpoints of reference and source.
+    pub num_superpoints: [usize; 2],
+    /// Seconds per stage.
+    pub timings: Timings,
+}
+
+impl Registration {
+    /// The transform as a [`Rigid`].
+    pub fn rigid(&self) -> Rigid {
+        Rigid::from_array(&self.t_ref_src)
+    }
+}
+
+/// A loaded model ready to register point clouds.
+///
+/// ```
+/// use biequi_core::{ModelConfig, ModelWeights, Registrar, RegisterOptions};
+/// # fn cloud(n: usize, seed: u64) -> Vec<[f64; 3]> {
+/// #     let mut r = biequi_core::SplitMix64::new(seed);
+/// #     (0..n).map(|_| [r.uniform() * 2.0, r.uniform() * 2.0, r.uniform() * 0.5]).collect()
+/// # }
+/// // A seeded random model (trained weights load the same way with `Registrar::from_file`).
+/// let reg = Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 1))?;
+/// let reference = cloud(3000, 1);
+/// // the source is the reference moved by 1 m along x
+/// let source: Vec<[f64; 3]> = reference.iter().map(|p| [p[0] - 1.0, p[1], p[2]]).collect();
+/// match reg.register_with(&reference, &source, &RegisterOptions::default().with_threads(1)) {
+///     Ok(r) => println!("T_ref_src = {:?}, {} inliers", r.t_ref_src, r.inlier_count),
+///     Err(biequi_core::Error::NoCorrespondences { .. }) => {} // possible with random weights
+///     Err(e) => return Err(e.into()),
+/// }
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+#[derive(Debug, Clone)]
+pub struct Registrar {
+    model: Model,
+}
+
+/// A cloud after checks, centring and scaling.
+struct Prepared {
+    points: Vec<Point>,
+    centroid: Point,
+}
+
+fn prepare(p: &[Point], cloud: Cloud, scale: f64) -> Result<Prepared> {
+    if p.is_empty() {
+        return Err(Error::EmptyCloud { cloud });
+    }
+    if let Some(index) = p.iter().position(|q| !q.iter().all(|v| v.is_finite())) {
+        return Err(Error::NonFinite { cloud, index });
+    }
+    let c = centroid(p);
+    // Centring first is exact for the model (it is translation invariant) and keeps ~1e7 coordinates
+    // from eating the float64 mantissa in distances.
+    let points: Vec<Point> = p.iter().map(|q| [(q[0] - c[0]) * scale, (q[1] - c[1]) * scale, (q[2] - c[2]) * scale]).collect();
+    if points.iter().all(|q| *q == points[0]) || p.iter().all(|q| q == &p[0]) {
+        return Err(Error::Degenerate { cloud, kind: Degeneracy::AllIdentical });
+    }
+    let ev = covariance_eigenvalues(&points);
+    if !(ev[1] > 1e-12 * ev[2]) {
+        return Err(Error::Degenerate { cloud, kind: Degeneracy::Collinear });
+    }
+    Ok(Prepared { points, centroid: c })
+}
+
+impl Registrar {
+    /// Load a weight file from disk.
+    pub fn from_file(path: impl AsRef<Path>) -> Result<Self> {
+        Self::new(&std::fs::read(path)?)
+    }
+
+    /// Load weights from safetensors bytes: checks metadata, every tensor's shape and dtype, and rejects
+    /// files with tensors the model never uses ([`WeightsError::UnusedTensors`]).
+    pub fn new(bytes: &[u8]) -> Result<Self> {
+        let w = ModelWeights::from_bytes(bytes)?;
+        let model = Model::new(&w.config, w.store.root())?;
+        let unused = w.store.unused();
+        if !unused.is_empty() {
+            return Err(WeightsError::UnusedTensors { names: unused }.into());
+        }
+        Ok(Self { model })
+    }
+
+    /// The model's configuration.
+    pub fn config(&self) -> &ModelConfig {
+        &self.model.config
+    }
+
+    /// The network (for research use of the pieces).
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// Register `source` onto `reference` with default options.
+    pub fn register(&self, reference: &[[f64; 3]], source: &[[f64; 3]]) -> Result<Registration> {
+        self.register_with(reference, source, &RegisterOptions::default())
+    }
+
+    /// Register with options.
+    pub fn register_with(&self, reference: &[[f64; 3]], source: &[[f64; 3]], opts: &RegisterOptions) -> Result<Registration> {
+        self.register_traced(reference, source, opts).map(|(r, _)| r)
+    }
+
+    /// Register and also return every intermediate (model frame: centred and scaled inputs).
+    pub fn register_traced(&self, reference: &[[f64; 3]], source: &[[f64; 3]], opts: &RegisterOptions) -> Result<(Registration, Trace)> {
+        match opts.threads {
+            Some(0) => Err(Error::InvalidOptions("threads must be ≥ 1".into())),
+            Some(n) => {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .build()
+                    .map_err(|e| Error::InvalidOptions(format!("cannot build a {n}-thread pool: {e}")))?;
+                pool.install(|| self.run(reference, source, opts))
+            }
+            None => self.run(reference, source, opts),
+        }
+    }
+
+    fn run(&self, reference: &[[f64; 3]], source: &[[f64; 3]], opts: &RegisterOptions) -> Result<(Registration, Trace)> {
+        let t_all = Instant::now();
+        let cfg = &self.model.config;
+        let scale = match opts.voxel_size {
+            None => 1.0,
+            Some(v) if v > 0.0 && v.is_finite() => cfg.voxel_size / v,
+            Some(v) => return Err(Error::InvalidOptions(format!("voxel_size must be positive and finite, got {v}"))),
+        };
+        let acceptance = match opts.acceptance_radius {
+            None => cfg.acceptance_radius,
+            Some(r) if r > 0.0 && r.is_finite() => r * scale,
+            Some(r) => return Err(Error::InvalidOptions(format!("acceptance_radius must be positive, got {r}"))),
+        };
+        let params = RunParams {
+            num_correspondences: opts.num_correspondences.unwrap_or(cfg.num_correspondences),
+            sinkhorn_iterations: opts.sinkhorn_iterations.unwrap_or(cfg.sinkhorn_iterations),
+            acceptance_radius: acceptance,
+        };
+        if params.num_correspondences == 0 {
+            return Err(Error::InvalidOptions("num_correspondences must be ≥ 1".into()));
+        }
+        let mut timings = Timings::default();
+        let t = Instant::now();
+        let x = prepare(reference, Cloud::Reference, scale)?;
+        let y = prepare(source, Cloud::Source, scale)?;
+        timings.prepare = t.elapsed().as_secs_f64();
+        let (trace, lgr) = self.model.run(&x.points, &y.points, &params, &mut timings)?;
+        let lgr = lgr?;
+        // Model frame → input frame: x = R y + (c_x − R c_y + t'/s).
+        let t_model = lgr.transform;
+        let r = t_model.r;
+        let cx = nalgebra::Vector3::from(x.centroid);
+        let cy = nalgebra::Vector3::from(y.centroid);
+        let rigid = Rigid { r, t: cx - r * cy + t_model.t / scale };
+        let dl = cfg.dense_level;
+        let ix = &trace.clouds[0].pyramid.indices[dl];
+        let iy = &trace.clouds[1].pyramid.indices[dl];
+        let correspondences: Vec<Correspondence> = trace
+            .fine
+            .iter()
+            .zip(&lgr.inliers)
+            .map(|(f, &inl)| {
+                let (ri, si) = (ix[f.ref_idx], iy[f.src_idx]);
+                Correspondence { ref_index: ri, src_index: si, ref_point: reference[ri], src_point: source[si], score: f.score, inlier: inl }
+            })
+            .collect();
+        let inlier_count = lgr.inliers.iter().filter(|&&b| b).count();
+        let l = cfg.num_levels - 1;
+        timings.total = t_all.elapsed().as_secs_f64();
+        let reg = Registration {
+            t_ref_src: rigid.to_array(),
+            inlier_ratio: inlier_count as f64 / correspondences.len().max(1) as f64,
+            inlier_count,
+            correspondences,
+            num_superpoints: [trace.clouds[0].pyramid.indices[l].len(), trace.clouds[1].pyramid.indices[l].len()],
+            timings,
+        };
+        Ok((reg, trace))
+    }
+}

@@ -1,0 +1,320 @@
+//! Dense float32 kernels in one place: matrix products (faer), norms, activations, fast sin/cos.
+//!
+//! Layout conventions: a scalar feature set is row-major `(N, C)`. A vector feature set is stored
+//! **component-major per point**, `(N, 3, C)` row-major (row `3n + k` holds component k of all C
+//! channels of point n), so a VN-linear map `V ↦ W·V` is one GEMM `(3N, C_in) · Wᵀ`. MODEL.md and the
+//! golden files use `(N, C, 3)`; [`vectors_to_nc3`] converts.
+//!
+//! Determinism: products are split into fixed row chunks of [`ROW_CHUNK`] rows, each computed
+//! sequentially by faer; chunks run in parallel. The split never depends on the thread count, so results
+//! are bitwise identical for any number of threads.
+
+use faer::{Accum, MatMut, MatRef, Par};
+use rayon::prelude::*;
+
+/// Rows per independently computed GEMM chunk.
+pub const ROW_CHUNK: usize = 128;
+
+/// `dst (m×n) = a (m×k) · b` for `b` any faer view of shape (k×n), sequential.
+pub fn gemm_seq(dst: &mut [f32], a: &[f32], m: usize, k: usize, b: MatRef<'_, f32>, accumulate: bool) {
+    let n = b.ncols();
+    debug_assert_eq!(dst.len(), m * n);
+    debug_assert_eq!(a.len(), m * k);
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst.fill(0.0);
+        }
+        return;
+    }
+    let lhs = MatRef::from_row_major_slice(a, m, k);
+    let out = MatMut::from_row_major_slice_mut(dst, m, n);
+    let acc = if accumulate { Accum::Add } else { Accum::Replace };
+    faer::linalg::matmul::matmul(out, acc, lhs, b, 1.0f32, Par::Seq);
+}
+
+fn gemm_par(a: &[f32], m: usize, k: usize, b: MatRef<'_, f32>) -> Vec<f32> {
+    let n = b.ncols();
+    let mut out = vec![0.0f32; m * n];
+    if m * n == 0 {
+        return out;
+    }
+    if m <= ROW_CHUNK {
+        gemm_seq(&mut out, a, m, k, b, false);
+    } else {
+        out.par_chunks_mut(ROW_CHUNK * n).enumerate().for_each(|(ci, o)| {
+            let r0 = ci * ROW_CHUNK;
+            let rows = o.len() / n;
+            gemm_seq(o, &a[r0 * k..(r0 + rows) * k], rows, k, b, false);
+        });
+    }
+    out
+}
+
+/// `x (m×k) · wᵀ` with `w` row-major `(n×k)` (the PyTorch `Linear` convention). Returns `(m×n)`.
+pub fn matmul_nt(x: &[f32], m: usize, k: usize, w: &[f32], n: usize) -> Vec<f32> {
+    debug_assert_eq!(w.len(), n * k);
+    gemm_par(x, m, k, MatRef::from_row_major_slice(w, n, k).transpose())
+}
+
+/// `a (m×k) · b (k×n)`, both row-major. Returns `(m×n)`.
+pub fn matmul_nn(a: &[f32], m: usize, k: usize, b: &[f32], n: usize) -> Vec<f32> {
+    debug_assert_eq!(b.len(), k * n);
+    gemm_par(a, m, k, MatRef::from_row_major_slice(b, k, n))
+}
+
+/// Naive triple loop `a (m×k) · b (k×n)` in f64 accumulation: the test oracle.
+pub fn matmul_naive(a: &[f32], m: usize, k: usize, b: &[f32], n: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; m * n];
+    for i in 0..m {
+        for j in 0..n {
+            let mut s = 0.0f64;
+            for l in 0..k {
+                s += a[i * k + l] as f64 * b[l * n + j] as f64;
+            }
+            out[i * n + j] = s as f32;
+        }
+    }
+    out
+}
+
+/// Add a bias row to every row.
+pub fn add_bias(x: &mut [f32], b: &[f32]) {
+    for row in x.chunks_exact_mut(b.len()) {
+        for (v, bb) in row.iter_mut().zip(b) {
+            *v += *bb;
+        }
+    }
+}
+
+/// `leaky(x) = max(x, 0.1·x)`.
+#[inline]
+pub fn leaky(x: f32) -> f32 {
+    x.max(0.1 * x)
+}
+
+/// Logistic sigmoid.
+#[inline]
+pub fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+/// LayerNorm of one row in place (ε = 1e-5, biased variance), statistics accumulated in f64.
+pub fn layer_norm_row(x: &mut [f32], w: &[f32], b: &[f32]) {
+    let n = x.len() as f64;
+    let mean = x.iter().map(|&v| v as f64).sum::<f64>() / n;
+    let var = x.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n;
+    let inv = 1.0 / (var + 1e-5).sqrt();
+    for ((v, &ww), &bb) in x.iter_mut().zip(w).zip(b) {
+        *v = ((*v as f64 - mean) * inv) as f32 * ww + bb;
+    }
+}
+
+/// LayerNorm over the last axis of a `(N, C)` matrix.
+pub fn layer_norm(x: &mut [f32], c: usize, w: &[f32], b: &[f32]) {
+    x.par_chunks_mut(c).for_each(|row| layer_norm_row(row, w, b));
+}
+
+/// VNRMS of one point's vectors `(3, C)` in place: `γ_c V_c / sqrt(mean_c ‖V_c‖² + 1e-6)`.
+pub fn vn_rms_point(v: &mut [f32], c: usize, gamma: &[f32]) {
+    let mut ss = 0.0f64;
+    for &x in v.iter() {
+        ss += (x as f64) * (x as f64);
+    }
+    let inv = (1.0 / (ss / c as f64 + 1e-6).sqrt()) as f32;
+    for k in 0..3 {
+        for (x, &g) in v[k * c..(k + 1) * c].iter_mut().zip(gamma) {
+            *x = g * (*x * inv);
+        }
+    }
+}
+
+/// VNRMS over all points of a `(N, 3, C)` set.
+pub fn vn_rms(v: &mut [f32], c: usize, gamma: &[f32]) {
+    v.par_chunks_mut(3 * c).for_each(|p| vn_rms_point(p, c, gamma));
+}
+
+/// Per-channel `‖v‖ₑ = sqrt(Σ v² + 1e-8)` of one point's `(3, C)` vectors into `out (C)`.
+#[inline]
+pub fn vn_norms_point(v: &[f32], c: usize, out: &mut [f32]) {
+    for ch in 0..c {
+        let (a, b, d) = (v[ch], v[c + ch], v[2 * c + ch]);
+        out[ch] = (a * a + b * b + d * d + 1e-8).sqrt();
+    }
+}
+
+/// Convert `(N, 3, C)` to the MODEL.md layout `(N, C, 3)`.
+pub fn vectors_to_nc3(v: &[f32], c: usize) -> Vec<f32> {
+    let n = if c == 0 { 0 } else { v.len() / (3 * c) };
+    let mut out = vec![0.0f32; v.len()];
+    for p in 0..n {
+        for k in 0..3 {
+            for ch in 0..c {
+                out[p * 3 * c + ch * 3 + k] = v[p * 3 * c + k * c + ch];
+            }
+        }
+    }
+    out
+}
+
+/// Convert `(N, C, 3)` to the internal layout `(N, 3, C)`.
+pub fn vectors_from_nc3(v: &[f32], c: usize) -> Vec<f32> {
+    let n = if c == 0 { 0 } else { v.len() / (3 * c) };
+    let mut out = vec![0.0f32; v.len()];
+    for p in 0..n {
+        for k in 0..3 {
+            for ch in 0..c {
+                out[p * 3 * c + k * c + ch] = v[p * 3 * c + ch * 3 + k];
+            }
+        }
+    }
+    out
+}
+
+/// Softmax of one row in place (max-subtracted, sum in f32 sequentially).
+pub fn softmax_row(x: &mut [f32]) {
+    let m = x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let mut s = 0.0f32;
+    for v in x.iter_mut() {
+        *v = (*v - m).exp();
+        s += *v;
+    }
+    let inv = 1.0 / s;
+    for v in x.iter_mut() {
+        *v *= inv;
+    }
+}
+
+/// Dot product with 8 independent accumulators (vectorisable, fixed order).
+#[inline]
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let n8 = a.len() / 8 * 8;
+    for (ca, cb) in a[..n8].chunks_exact(8).zip(b[..n8].chunks_exact(8)) {
+        for l in 0..8 {
+            acc[l] += ca[l] * cb[l];
+        }
+    }
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for i in n8..a.len() {
+        s += a[i] * b[i];
+    }
+    s
+}
+
+/// `(sin x, cos x)` of an f32 argument, evaluated in f64 and rounded: correctly rounded in practice
+/// (error < 1 ulp of f32) and much faster than libm for the geometric embedding's millions of calls.
+#[inline]
+pub fn sincos_f32(x: f32) -> (f32, f32) {
+    use std::f64::consts::FRAC_2_PI;
+    const PIO2_HI: f64 = 1.570_796_326_794_896_6;
+    const PIO2_LO: f64 = 6.123_233_995_736_766e-17;
+    let x = x as f64;
+    let q = (x * FRAC_2_PI).round();
+    let r = (x - q * PIO2_HI) - q * PIO2_LO;
+    let r2 = r * r;
+    // Taylor series to degree 17/16 on |r| ≤ π/4: truncation error < 1e-17.
+    let s = r
+        * (1.0
+            + r2 * (-1.0 / 6.0
+                + r2 * (1.0 / 120.0
+                    + r2 * (-1.0 / 5040.0
+                        + r2 * (1.0 / 362_880.0
+                            + r2 * (-1.0 / 39_916_800.0
+                                + r2 * (1.0 / 6_227_020_800.0 + r2 * (-1.0 / 1_307_674_368_000.0))))))));
+    let c = 1.0
+        + r2 * (-0.5
+            + r2 * (1.0 / 24.0
+                + r2 * (-1.0 / 720.0
+                    + r2 * (1.0 / 40_320.0
+                        + r2 * (-1.0 / 3_628_800.0
+                            + r2 * (1.0 / 479_001_600.0
+                                + r2 * (-1.0 / 87_178_291_200.0 + r2 * (1.0 / 20_922_789_888_000.0))))))));
+    let qi = (q as i64) & 3;
+    let (sn, cs) = match qi {
+        0 => (s, c),
+        1 => (c, -s),
+        2 => (-s, -c),
+        _ => (-c, s),
+    };
+    (sn as f32, cs as f32)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::weights::SplitMix64;
+
+    fn rand_vec(n: usize, seed: u64) -> Vec<f32> {
+        let mut r = SplitMix64::new(seed);
+        (0..n).map(|_| r.uniform() as f32 * 2.0 - 1.0).collect()
+    }
+
+    /// Worst absolute difference, printed on failure.
+    pub fn assert_close(a: &[f32], b: &[f32], tol: f32, what: &str) {
+        assert_eq!(a.len(), b.len(), "{what}: lengths");
+        let (mut worst, mut at) = (0.0f32, 0);
+        for i in 0..a.len() {
+            let d = (a[i] - b[i]).abs();
+            if d > worst || d.is_nan() {
+                worst = d;
+                at = i;
+            }
+        }
+        assert!(worst <= tol, "{what}: worst |diff| {worst} at {at}: {} vs {}", a[at], b[at]);
+    }
+
+    #[test]
+    fn gemm_matches_naive_and_is_chunk_exact() {
+        for &(m, k, n) in &[(1, 1, 1), (7, 5, 3), (300, 33, 17), (513, 64, 130)] {
+            let a = rand_vec(m * k, 1);
+            let b = rand_vec(k * n, 2);
+            let fast = matmul_nn(&a, m, k, &b, n);
+            assert_close(&fast, &matmul_naive(&a, m, k, &b, n), 1e-4, "matmul_nn");
+            // transposed variant
+            let mut bt = vec![0.0; k * n];
+            for i in 0..k {
+                for j in 0..n {
+                    bt[j * k + i] = b[i * n + j];
+                }
+            }
+            assert_close(&matmul_nt(&a, m, k, &bt, n), &fast, 1e-5, "matmul_nt");
+            // thread count independence: bitwise equal on a 1-thread pool
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+            let one = pool.install(|| matmul_nn(&a, m, k, &b, n));
+            assert_eq!(one, fast);
+        }
+    }
+
+    #[test]
+    fn sincos_is_accurate() {
+        let mut worst = 0.0f64;
+        for i in 0..200_000 {
+            let x = (i as f32 - 100_000.0) * 0.00731;
+            let (s, c) = sincos_f32(x);
+            let xs = x as f64;
+            worst = worst.max((s as f64 - xs.sin()).abs()).max((c as f64 - xs.cos()).abs());
+        }
+        assert!(worst < 1.2e-7, "worst {worst}");
+    }
+
+    #[test]
+    fn layout_roundtrip_and_norms() {
+        let v = rand_vec(5 * 3 * 4, 3);
+        assert_eq!(vectors_from_nc3(&vectors_to_nc3(&v, 4), 4), v);
+        let mut g = v.clone();
+        vn_rms(&mut g, 4, &[1.0; 4]);
+        for p in g.chunks(12) {
+            let ms: f32 = p.iter().map(|x| x * x).sum::<f32>() / 4.0;
+            assert!((ms - 1.0).abs() < 1e-4);
+        }
+        let mut row = vec![1.0, 2.0, 3.0, 4.0];
+        layer_norm_row(&mut row, &[1.0; 4], &[0.0; 4]);
+        assert!(row.iter().sum::<f32>().abs() < 1e-5);
+        let mut s = vec![1.0, 2.0, 3.0];
+        softmax_row(&mut s);
+        assert!((s.iter().sum::<f32>() - 1.0).abs() < 1e-6 && s[2] > s[1]);
+    }
+}
