@@ -10,6 +10,7 @@ from typing import List
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from .config import ModelConfig
 
@@ -38,43 +39,35 @@ def visit_order(points: np.ndarray) -> np.ndarray:
 
 def radius_subsample(points: np.ndarray, candidates: np.ndarray, radius: float) -> np.ndarray:
     """Greedy Poisson-disk subsampling: visit `candidates` in order, keep a point when no kept point lies
-    at squared distance < radius². A hash grid of cell `radius` only accelerates the test."""
+    at squared distance < radius². Equivalently, each kept point suppresses the later candidates within
+    the radius; the k-d tree only finds those candidates faster."""
+    pts = points[candidates]
+    tree = cKDTree(pts)
     r2 = radius * radius
-    cells: dict = {}
-    kept: List[int] = []
-    for idx in candidates.tolist():
-        p = points[idx]
-        c = np.floor(p / radius).astype(np.int64)
-        near = False
-        for dx in (-1, 0, 1):
-            for dy in (-1, 0, 1):
-                for dz in (-1, 0, 1):
-                    for q in cells.get((c[0] + dx, c[1] + dy, c[2] + dz), ()):
-                        d = points[q] - p
-                        if d @ d < r2:
-                            near = True
-                            break
-                    if near:
-                        break
-                if near:
-                    break
-            if near:
-                break
-        if not near:
-            kept.append(idx)
-            cells.setdefault((c[0], c[1], c[2]), []).append(idx)
-    return np.asarray(kept, dtype=np.int64)
+    suppressed = np.zeros(len(pts), dtype=bool)
+    kept = []
+    for pos in range(len(pts)):
+        if suppressed[pos]:
+            continue
+        kept.append(pos)
+        near = np.asarray(tree.query_ball_point(pts[pos], radius), dtype=np.int64)
+        d = pts[near] - pts[pos]
+        suppressed[near[np.einsum("ij,ij->i", d, d) < r2]] = True
+    return candidates[np.asarray(kept, dtype=np.int64)]
 
 
-def knn(queries: torch.Tensor, supports: torch.Tensor, k: int, chunk: int = 256) -> torch.Tensor:
-    """(Q, min(k, S)) indices of the nearest supports, ascending squared distance, ties by support index."""
-    k = min(k, supports.shape[0])
-    out = []
-    for start in range(0, queries.shape[0], chunk):
-        q = queries[start:start + chunk]
-        d = ((q[:, None, :] - supports[None, :, :]) ** 2).sum(-1)
-        out.append(torch.sort(d, dim=1, stable=True).indices[:, :k])
-    return torch.cat(out, 0)
+def knn(queries: torch.Tensor, supports: torch.Tensor, k: int) -> torch.Tensor:
+    """(Q, min(k, S)) indices of the nearest supports, ascending squared distance, ties by support index.
+
+    The k-d tree is exact; only an exact tie between the k-th and (k+1)-th distance could pick another
+    support than the contract's index rule, which real coordinates never produce."""
+    q, s = queries.numpy(), supports.numpy()
+    k = min(k, len(s))
+    _, idx = cKDTree(s).query(q, k=k)
+    idx = np.asarray(idx, dtype=np.int64).reshape(len(q), k)
+    d = ((s[idx] - q[:, None, :]) ** 2).sum(-1)
+    order = np.lexsort((idx, d), axis=1)
+    return torch.from_numpy(np.take_along_axis(idx, order, 1))
 
 
 @dataclass
@@ -94,6 +87,12 @@ class CloudGeometry:
     @property
     def superpoints(self) -> torch.Tensor:
         return self.level_points[-1]
+
+    def to(self, device) -> "CloudGeometry":
+        move = lambda xs: [x.to(device) for x in xs]
+        return CloudGeometry(self.centroid.to(device), self.points.to(device), move(self.level_indices),
+                             move(self.level_points), move(self.down_neighbors), move(self.self_neighbors),
+                             move(self.up_neighbors), self.patches.to(device), self.patch_counts.to(device))
 
 
 def prepare_cloud(points, config: ModelConfig, what: str = "cloud") -> CloudGeometry:

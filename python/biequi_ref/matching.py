@@ -42,9 +42,9 @@ def sinkhorn(scores: torch.Tensor, row_counts: torch.Tensor, col_counts: torch.T
     z = torch.where(valid, z, torch.full_like(z, MASKED))
     mm, nn_ = row_counts.to(dt), col_counts.to(dt)
     norm = -torch.log(mm + nn_)                                       # (B,)
-    log_mu = torch.where(row_valid, norm[:, None].expand(b, m + 1), torch.full((b, m + 1), MASKED, dtype=dt))
+    log_mu = torch.where(row_valid, norm[:, None].expand(b, m + 1), torch.full((b, m + 1), MASKED, dtype=dt, device=scores.device))
     log_mu[:, m] = torch.log(nn_) + norm
-    log_nu = torch.where(col_valid, norm[:, None].expand(b, n + 1), torch.full((b, n + 1), MASKED, dtype=dt))
+    log_nu = torch.where(col_valid, norm[:, None].expand(b, n + 1), torch.full((b, n + 1), MASKED, dtype=dt, device=scores.device))
     log_nu[:, n] = torch.log(mm) + norm
     u = torch.zeros_like(log_mu)
     v = torch.zeros_like(log_nu)
@@ -59,10 +59,10 @@ def mutual_topk(scores: torch.Tensor, k: int, threshold: float) -> torch.Tensor:
     m, n = scores.shape
     row_rank = torch.empty_like(scores, dtype=torch.long)
     row_rank.scatter_(1, torch.sort(-scores, dim=1, stable=True).indices,
-                      torch.arange(n).expand(m, n).contiguous())
+                      torch.arange(n, device=scores.device).expand(m, n).contiguous())
     col_rank = torch.empty_like(scores, dtype=torch.long)
     col_rank.scatter_(0, torch.sort(-scores, dim=0, stable=True).indices,
-                      torch.arange(m)[:, None].expand(m, n).contiguous())
+                      torch.arange(m, device=scores.device)[:, None].expand(m, n).contiguous())
     return (row_rank < k) & (col_rank < k) & (scores >= threshold)
 
 

@@ -79,8 +79,8 @@ class Backbone(nn.Module):
     def _positions(geom: CloudGeometry, level: int) -> torch.Tensor:
         """Positions of level `level`'s points within level `level-1`."""
         prev = geom.level_indices[level - 1]
-        lookup = torch.full((geom.points.shape[0],), -1, dtype=torch.long)
-        lookup[prev] = torch.arange(len(prev))
+        lookup = torch.full((geom.points.shape[0],), -1, dtype=torch.long, device=prev.device)
+        lookup[prev] = torch.arange(len(prev), device=prev.device)
         return lookup[geom.level_indices[level]]
 
     @staticmethod
@@ -129,6 +129,9 @@ class BiEquiFormer(nn.Module):
         return geometry.prepare_cloud(points, self.config, what)
 
     def encode(self, geom: CloudGeometry):
+        device = self.fine.gram.weight.device
+        if geom.points.device != device:
+            geom = geom.to(device)
         encoder, dense = self.backbone(geom, self.dtype)
         return encoder, dense, self.fine(dense)
 

@@ -38,7 +38,7 @@ def geometric_indices(points: torch.Tensor, config: ModelConfig):
         row = order[i]
         anchors.append(row[row != i][:k_a])
     anchors = torch.stack(anchors)                                       # (N, k_a)
-    ref_vec = diff[torch.arange(n)[:, None], anchors]                    # (i, m, 3) = x_m - x_i
+    ref_vec = diff[torch.arange(n, device=points.device)[:, None], anchors]                    # (i, m, 3) = x_m - x_i
     cross = torch.linalg.cross(ref_vec[:, None, :, :].expand(n, n, k_a, 3),
                                diff[:, :, None, :].expand(n, n, k_a, 3), dim=-1)
     sin_part = torch.sqrt((cross * cross).sum(-1))

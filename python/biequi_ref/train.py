@@ -1,0 +1,191 @@
+"""Train a model on a dataset in the 3DMatch layout; resumable, one pair per step (batch size 1).
+
+    python -m biequi_ref.train --data DIR --val-data DIR --run ~/.cache/biequi/runs/small \
+        --config small --epochs 40 [--device cuda] [--threads 2]
+
+State lives in the run directory (outside the repository): `checkpoint.pt` (model, optimiser, schedule, position
+in the epoch, RNG state; written atomically every `--checkpoint-every` steps and at every epoch end),
+`metrics.jsonl` (one line per step and per validation) and `best.safetensors` (the best validation recall so far).
+Re-running the same command resumes exactly where it stopped. No rotation augmentation: the model is
+bi-equivariant, so the loss does not depend on the poses (tests/test_loss.py).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .config import CONFIGS, ModelConfig
+from .data import FragmentCache, list_pairs
+from .geometry import GeometryError
+from .loss import LossConfig, pair_loss
+from .metrics import registration_errors
+from .model import BiEquiFormer
+from .weights import save_model
+
+
+def progress(iterable, total, desc):
+    try:
+        from tqdm import tqdm
+        return tqdm(iterable, total=total, desc=desc, dynamic_ncols=True, file=sys.stderr)
+    except ImportError:
+        return iterable
+
+
+def atomic_save(obj, path: Path):
+    tmp = path.with_suffix(".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def validate(model: BiEquiFormer, pairs, cache: FragmentCache) -> dict:
+    model.eval()
+    ok, rre, rte, n = 0, [], [], 0
+    for pair in pairs:
+        ref, src = cache.get(pair.scene, pair.ref_id), cache.get(pair.scene, pair.src_id)
+        try:
+            est = model.register(ref, src).transform
+        except GeometryError:
+            est = np.eye(4)
+        err = registration_errors(est, pair.t_ref_src, src)
+        n += 1
+        if err["rmse"] < 0.2:
+            ok += 1
+            rre.append(err["rre_deg"])
+            rte.append(err["rte_m"])
+    model.train()
+    return {"val_rr": ok / max(n, 1), "val_pairs": n,
+            "val_rre_deg": float(np.mean(rre)) if rre else None, "val_rte_m": float(np.mean(rte)) if rte else None}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", required=True, help="training dataset root (3DMatch layout)")
+    p.add_argument("--val-data", help="validation dataset root (3DMatch layout)")
+    p.add_argument("--val-pairs", type=int, default=40, help="validation pairs evaluated each epoch")
+    p.add_argument("--run", required=True, help="run directory for checkpoints and logs (outside the repo)")
+    p.add_argument("--config", choices=sorted(CONFIGS), default="small")
+    p.add_argument("--epochs", type=int, default=40)
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--lr-decay", type=float, default=0.95, help="per-epoch multiplicative decay")
+    p.add_argument("--weight-decay", type=float, default=1e-6)
+    p.add_argument("--point-limit", type=int, default=6000, help="cap per cloud (equivariant radius subsampling)")
+    p.add_argument("--max-pairs", type=int, default=0, help="use only the first N training pairs (0: all)")
+    p.add_argument("--checkpoint-every", type=int, default=100)
+    p.add_argument("--stop-after", type=int, default=0,
+                   help="checkpoint and exit after this many steps in this invocation (0: run to the end)")
+    p.add_argument("--seed", type=int, default=7351)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--device", default="cpu")
+    args = p.parse_args(argv)
+
+    torch.set_num_threads(args.threads)
+    run = Path(args.run).expanduser()
+    run.mkdir(parents=True, exist_ok=True)
+    config: ModelConfig = CONFIGS[args.config]()
+    device = torch.device(args.device)
+    pairs = list_pairs(args.data)
+    if args.max_pairs:
+        pairs = pairs[:args.max_pairs]
+    if not pairs:
+        raise SystemExit(f"no pairs under {args.data}/benchmarks")
+    val_pairs = list_pairs(args.val_data)[:args.val_pairs] if args.val_data else []
+    limit_radius = config.voxel_size / 2
+    cache = FragmentCache(args.data, args.point_limit, limit_radius)
+    val_cache = FragmentCache(args.val_data, None, limit_radius) if args.val_data else None
+
+    torch.manual_seed(args.seed)
+    model = BiEquiFormer(config).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    state = {"epoch": 0, "position": 0, "step": 0, "best_rr": -1.0, "wall_s": 0.0}
+    ckpt = run / "checkpoint.pt"
+    if ckpt.exists():
+        saved = torch.load(ckpt, map_location=device, weights_only=False)
+        model.load_state_dict(saved["model"])
+        opt.load_state_dict(saved["optimizer"])
+        state = saved["state"]
+        torch.random.set_rng_state(saved["rng"])
+        print(f"resumed at epoch {state['epoch']}, position {state['position']}, step {state['step']}",
+              file=sys.stderr)
+    geometry_cache = {}
+    log = open(run / "metrics.jsonl", "a")
+    loss_cfg = LossConfig()
+
+    def save_checkpoint():
+        atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "state": state,
+                     "rng": torch.random.get_rng_state(), "config": config.to_json(), "args": vars(args)}, ckpt)
+
+    model.train()
+    steps_here = 0
+    while state["epoch"] < args.epochs:
+        epoch = state["epoch"]
+        for group in opt.param_groups:
+            group["lr"] = args.lr * args.lr_decay ** epoch
+        order = np.random.default_rng(args.seed + epoch).permutation(len(pairs))
+        bar = progress(range(state["position"], len(pairs)), len(pairs) - state["position"], f"epoch {epoch}")
+        running = None
+        for position in bar:
+            pair = pairs[order[position]]
+            t0 = time.time()
+            try:
+                geoms = []
+                for k in (pair.ref_id, pair.src_id):
+                    key = (pair.scene, k)
+                    if key not in geometry_cache:
+                        geometry_cache[key] = model.prepare(cache.get(pair.scene, k))
+                    geoms.append(geometry_cache[key])
+            except GeometryError as e:
+                print(f"skipping {pair.scene} {pair.ref_id}-{pair.src_id}: {e}", file=sys.stderr)
+                state["position"] = position + 1
+                continue
+            gen = torch.Generator().manual_seed(args.seed * 1000003 + state["step"])
+            total, coarse, fine = pair_loss(model, geoms[0], geoms[1], torch.from_numpy(pair.t_ref_src),
+                                            loss_cfg, gen)
+            opt.zero_grad(set_to_none=True)
+            total.backward()
+            opt.step()
+            dt = time.time() - t0
+            state["step"] += 1
+            state["position"] = position + 1
+            state["wall_s"] += dt
+            values = (total.item(), coarse.item(), fine.item())
+            running = values if running is None else tuple(0.98 * r + 0.02 * v for r, v in zip(running, values))
+            log.write(json.dumps({"step": state["step"], "epoch": epoch, "loss": values[0], "coarse": values[1],
+                                  "fine": values[2], "seconds": dt, "scene": pair.scene}) + "\n")
+            if hasattr(bar, "set_postfix"):
+                bar.set_postfix(loss=f"{running[0]:.3f}", coarse=f"{running[1]:.3f}", fine=f"{running[2]:.3f}")
+            steps_here += 1
+            if state["step"] % args.checkpoint_every == 0 or steps_here == args.stop_after:
+                log.flush()
+                save_checkpoint()
+            if steps_here == args.stop_after:
+                print(f"stopped after {steps_here} steps (step {state['step']}); re-run to resume", file=sys.stderr)
+                return
+        state["epoch"] = epoch + 1
+        state["position"] = 0
+        record = {"epoch": epoch, "step": state["step"], "wall_s": state["wall_s"]}
+        if val_pairs:
+            record.update(validate(model, val_pairs, val_cache))
+            score = record["val_rr"]
+        else:
+            score = -running[0] if running else 0.0
+        if score >= state["best_rr"]:
+            state["best_rr"] = score
+            save_model(model, run / "best.safetensors", name=f"biequi-{args.config}",
+                       training=json.dumps({"epoch": epoch, "step": state["step"], **record, "args": vars(args)}))
+        save_model(model, run / "last.safetensors", name=f"biequi-{args.config}",
+                   training=json.dumps({"epoch": epoch, "step": state["step"], "args": vars(args)}))
+        log.write(json.dumps(record) + "\n")
+        log.flush()
+        print(json.dumps(record), file=sys.stderr)
+        save_checkpoint()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,48 @@
+"""Training runs on a 3DMatch-layout dataset and resumes exactly where it stopped."""
+import numpy as np
+import pytest
+from safetensors.torch import load_file
+
+from biequi_ref import train
+from biequi_ref.data import list_pairs, read_ply, write_ply
+from biequi_ref.synthetic import overlapping_pair
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    for s in range(2):
+        scene = f"scene{s}"
+        (root / "fragments" / scene).mkdir(parents=True)
+        (root / "benchmarks" / "3DMatch" / scene).mkdir(parents=True)
+        ref, src, t = overlapping_pair(seed=10 + s, n_points=1200)
+        write_ply(root / "fragments" / scene / "cloud_bin_0.ply", ref)
+        write_ply(root / "fragments" / scene / "cloud_bin_1.ply", src)
+        rows = "\n".join("\t".join(f"{v:.12e}" for v in r) for r in t)
+        (root / "benchmarks" / "3DMatch" / scene / "gt.log").write_text(f"0\t1\t2\n{rows}\n")
+    return root
+
+
+def test_dataset_reading(dataset):
+    pairs = list_pairs(dataset)
+    assert [(p.scene, p.ref_id, p.src_id) for p in pairs] == [("scene0", 0, 1), ("scene1", 0, 1)]
+    ref = read_ply(dataset / "fragments" / "scene0" / "cloud_bin_0.ply")
+    assert ref.shape == (1200, 3)
+
+
+def run(dataset, out, *extra):
+    train.main(["--data", str(dataset), "--run", str(out), "--config", "tiny", "--epochs", "2",
+                "--threads", "1", "--point-limit", "1000", *extra])
+
+
+def test_resume_is_exact(dataset, tmp_path):
+    run(dataset, tmp_path / "straight")
+    run(dataset, tmp_path / "interrupted", "--stop-after", "3")
+    run(dataset, tmp_path / "interrupted")
+    a = load_file(str(tmp_path / "straight" / "last.safetensors"))
+    b = load_file(str(tmp_path / "interrupted" / "last.safetensors"))
+    assert a.keys() == b.keys()
+    for k in a:
+        assert np.array_equal(a[k].numpy(), b[k].numpy()), k
+    lines = (tmp_path / "interrupted" / "metrics.jsonl").read_text().splitlines()
+    assert sum('"loss"' in l for l in lines) == 4, "each of the 2 × 2 steps is logged once"
