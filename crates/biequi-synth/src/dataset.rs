@@ -1,0 +1,267 @@
+//! Fragments, pairs and the 3DMatch-layout writer.
+
+use crate::camera::render_frame;
+use crate::grid::{cell_key, CellMap, PointGrid};
+use crate::rng::{child_seed, SplitMix64};
+use crate::scene::generate_scene;
+use crate::{ply, SynthConfig, SynthError};
+use nalgebra::{Isometry3, Matrix3, Matrix4, Matrix6, Point3};
+use rayon::prelude::*;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// One fused fragment: points in the camera frame of its first frame, and that frame's pose.
+#[derive(Clone, Debug)]
+pub struct Fragment {
+    pub points: Vec<[f32; 3]>,
+    /// `T_world_frag`: the first frame's camera pose.
+    pub pose: Isometry3<f64>,
+}
+
+/// A registered pair, as in the 3DMatch benchmark: reference `cloud_bin_i`, source `cloud_bin_j`, i < j.
+#[derive(Clone, Debug)]
+pub struct PairRecord {
+    pub i: usize,
+    pub j: usize,
+    /// Fraction of source points within `overlap_radius` of the reference under the ground truth.
+    pub overlap: f64,
+    /// Maps source points into the reference frame: `p_i = T · p_j`.
+    pub t_ref_src: Matrix4<f64>,
+    /// The benchmark's 6 × 6 information matrix (translation first).
+    pub info: Matrix6<f64>,
+}
+
+/// Everything generated for one scene, before it is written.
+#[derive(Clone, Debug)]
+pub struct SceneData {
+    pub name: String,
+    pub seed: u64,
+    pub fragments: Vec<Fragment>,
+    /// Pairs with overlap ≥ `min_overlap`, in (i, j) order.
+    pub pairs: Vec<PairRecord>,
+}
+
+/// Directory name of the scene of `seed`.
+pub fn scene_name(seed: u64) -> String {
+    format!("synth-{seed:07}")
+}
+
+/// Deterministic voxel-grid thinning: one point per occupied voxel of side `voxel`, the centroid of the
+/// points that fell in it, in order of the voxels' first occupation.
+pub fn voxel_thin(points: impl IntoIterator<Item = [f64; 3]>, voxel: f64) -> Vec<[f32; 3]> {
+    let inv = 1.0 / voxel;
+    let mut index: CellMap<u32> = CellMap::default();
+    let mut acc: Vec<([f64; 3], u32)> = Vec::new();
+    for p in points {
+        let key = cell_key((p[0] * inv).floor() as i64, (p[1] * inv).floor() as i64, (p[2] * inv).floor() as i64);
+        let k = *index.entry(key).or_insert_with(|| {
+            acc.push(([0.0; 3], 0));
+            (acc.len() - 1) as u32
+        });
+        let a = &mut acc[k as usize];
+        a.0[0] += p[0];
+        a.0[1] += p[1];
+        a.0[2] += p[2];
+        a.1 += 1;
+    }
+    acc.into_iter().map(|(s, n)| {
+        let n = n as f64;
+        [(s[0] / n) as f32, (s[1] / n) as f32, (s[2] / n) as f32]
+    }).collect()
+}
+
+/// Fuses the frames `poses` (`T_world_cam`) into one fragment in the first frame's camera coordinates.
+pub fn render_fragment(scene: &crate::scene::Scene, poses: &[Isometry3<f64>], cfg: &SynthConfig, seed: u64) -> Fragment {
+    let mut rng = SplitMix64::new(seed);
+    let frag_from_world = poses[0].inverse();
+    let mut pts: Vec<[f64; 3]> = Vec::new();
+    for (phase, f) in (0..poses.len()).step_by(cfg.frame_stride.max(1)).enumerate() {
+        let t = frag_from_world * poses[f];
+        render_frame(&scene.bvh, &cfg.camera, &poses[f], phase, &mut rng, |p| {
+            let q = t * Point3::from(p);
+            pts.push([q.x, q.y, q.z]);
+        });
+    }
+    Fragment { points: voxel_thin(pts, cfg.voxel_size), pose: poses[0] }
+}
+
+fn transform_points(t: &Matrix4<f64>, pts: &[[f32; 3]]) -> Vec<[f64; 3]> {
+    pts.iter()
+        .map(|p| {
+            let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
+            [
+                t[(0, 0)] * x + t[(0, 1)] * y + t[(0, 2)] * z + t[(0, 3)],
+                t[(1, 0)] * x + t[(1, 1)] * y + t[(1, 2)] * z + t[(1, 3)],
+                t[(2, 0)] * x + t[(2, 1)] * y + t[(2, 2)] * z + t[(2, 3)],
+            ]
+        })
+        .collect()
+}
+
+/// Fraction of `src` points that lie within `radius` of some `reference` point after `t_ref_src`.
+pub fn overlap(reference: &[[f32; 3]], src: &[[f32; 3]], t_ref_src: &Matrix4<f64>, radius: f64) -> f64 {
+    let grid = PointGrid::new(reference, radius);
+    overlap_with(&grid, src, t_ref_src, radius, 1)
+}
+
+fn overlap_with(grid: &PointGrid, src: &[[f32; 3]], t: &Matrix4<f64>, radius: f64, stride: usize) -> f64 {
+    if src.is_empty() {
+        return 0.0;
+    }
+    let sub: Vec<[f32; 3]> = src.iter().step_by(stride).copied().collect();
+    let q = transform_points(t, &sub);
+    let hits = q.iter().filter(|p| grid.any_within(**p, radius)).count();
+    hits as f64 / q.len() as f64
+}
+
+/// The 3DMatch benchmark's information matrix of a pair, restated: take the correspondences (source points
+/// with a reference point within `radius` under the ground truth), at most 5000 of them (evenly strided
+/// when there are more), each point `p` expressed in the source frame; with `G = [I₃ | −[p]×]`
+/// (3 × 6, translation first) the matrix is `Σ Gᵀ G`. For a small error transform `Δ = T_gt⁻¹ · T_est`
+/// with parameters `e = [t; ω]`, `eᵀ Σ e / Σ₀₀` is then the mean squared displacement of the
+/// correspondences, the quantity the benchmark thresholds.
+pub fn information_matrix(reference: &[[f32; 3]], src: &[[f32; 3]], t_ref_src: &Matrix4<f64>, radius: f64) -> Matrix6<f64> {
+    let grid = PointGrid::new(reference, radius);
+    info_with(&grid, src, t_ref_src, radius)
+}
+
+fn info_with(grid: &PointGrid, src: &[[f32; 3]], t: &Matrix4<f64>, radius: f64) -> Matrix6<f64> {
+    let q = transform_points(t, src);
+    let corr: Vec<usize> = (0..src.len()).filter(|&k| grid.any_within(q[k], radius)).collect();
+    let stride = corr.len().div_ceil(5000).max(1);
+    let mut info = Matrix6::zeros();
+    for &k in corr.iter().step_by(stride) {
+        let p = src[k];
+        let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
+        let m = Matrix3::new(0.0, z, -y, -z, 0.0, x, y, -x, 0.0);
+        info.fixed_view_mut::<3, 3>(0, 0).add_assign(&Matrix3::identity());
+        info.fixed_view_mut::<3, 3>(0, 3).add_assign(&m);
+        info.fixed_view_mut::<3, 3>(3, 0).add_assign(&m.transpose());
+        info.fixed_view_mut::<3, 3>(3, 3).add_assign(&(m.transpose() * m));
+    }
+    info
+}
+
+use std::ops::AddAssign;
+
+/// Generates one scene in memory: scene, trajectory, fragments, and the pairs with their ground truth.
+pub fn generate_scene_data(cfg: &SynthConfig, seed: u64) -> SceneData {
+    let scene = generate_scene(seed);
+    let n_frag = cfg.fragments_per_scene;
+    let fpf = cfg.frames_per_fragment.max(1);
+    let mut rng = SplitMix64::new(child_seed(seed, 1));
+    let poses = crate::trajectory::camera_path(&scene, n_frag * fpf, &cfg.trajectory, &mut rng);
+    let fragments: Vec<Fragment> = (0..n_frag)
+        .into_par_iter()
+        .map(|k| render_fragment(&scene, &poses[k * fpf..(k + 1) * fpf], cfg, child_seed(seed, 1000 + k as u64)))
+        .collect();
+    let pairs = find_pairs(&fragments, cfg);
+    SceneData { name: scene_name(seed), seed, fragments, pairs }
+}
+
+/// All pairs i < j whose overlap reaches `min_overlap`. Pairs whose overlap estimated on every 16th source
+/// point is below half of `min_overlap` are skipped without the exact count (a deterministic shortcut: the
+/// estimate's error is far below that margin at these point counts).
+pub fn find_pairs(fragments: &[Fragment], cfg: &SynthConfig) -> Vec<PairRecord> {
+    let r = cfg.overlap_radius;
+    let grids: Vec<PointGrid> = fragments.par_iter().map(|f| PointGrid::new(&f.points, r)).collect();
+    let n = fragments.len();
+    let cand: Vec<(usize, usize)> = (0..n).flat_map(|i| (i + 1..n).map(move |j| (i, j))).collect();
+    cand.par_iter()
+        .filter_map(|&(i, j)| {
+            let t = (fragments[i].pose.inverse() * fragments[j].pose).to_homogeneous();
+            let src = &fragments[j].points;
+            if src.len() < 100 || fragments[i].points.len() < 100 {
+                return None;
+            }
+            if overlap_with(&grids[i], src, &t, r, 16) < 0.5 * cfg.min_overlap {
+                return None;
+            }
+            let ov = overlap_with(&grids[i], src, &t, r, 1);
+            if ov < cfg.min_overlap {
+                return None;
+            }
+            let info = info_with(&grids[i], src, &t, r);
+            Some(PairRecord { i, j, overlap: ov, t_ref_src: t, info })
+        })
+        .collect()
+}
+
+/// Per-scene counts for `metadata.json`.
+#[derive(Clone, Debug, Serialize, PartialEq)]
+pub struct SceneSummary {
+    pub name: String,
+    pub seed: u64,
+    pub fragments: usize,
+    pub points: Vec<usize>,
+    pub pairs_3dmatch: usize,
+    pub pairs_3dlomatch: usize,
+}
+
+fn fmt_log(pairs: &[&PairRecord], n: usize) -> String {
+    let mut s = String::new();
+    for p in pairs {
+        writeln!(s, "{}\t{}\t{}", p.i, p.j, n).unwrap();
+        for r in 0..4 {
+            let row = p.t_ref_src.row(r);
+            writeln!(s, "{:.8} {:.8} {:.8} {:.8}", row[0], row[1], row[2], row[3]).unwrap();
+        }
+    }
+    s
+}
+
+fn fmt_info(pairs: &[&PairRecord], n: usize) -> String {
+    let mut s = String::new();
+    for p in pairs {
+        writeln!(s, "{}\t{}\t{}", p.i, p.j, n).unwrap();
+        for r in 0..6 {
+            let row: Vec<String> = (0..6).map(|c| format!("{:.12}", p.info[(r, c)])).collect();
+            writeln!(s, "{}", row.join("\t")).unwrap();
+        }
+    }
+    s
+}
+
+fn fmt_overlap(pairs: &[&PairRecord]) -> String {
+    let mut s = String::new();
+    for p in pairs {
+        writeln!(s, "{},{},{:.6}", p.i, p.j, p.overlap).unwrap();
+    }
+    s
+}
+
+fn write(path: &Path, text: &str) -> Result<(), SynthError> {
+    std::fs::write(path, text).map_err(|e| SynthError::io(path, e))
+}
+
+fn mkdir(path: &Path) -> Result<(), SynthError> {
+    std::fs::create_dir_all(path).map_err(|e| SynthError::io(path, e))
+}
+
+/// Writes one scene in the 3DMatch layout under `out`.
+pub fn write_scene(out: &Path, data: &SceneData, cfg: &SynthConfig) -> Result<SceneSummary, SynthError> {
+    let frag_dir = out.join("fragments").join(&data.name);
+    mkdir(&frag_dir)?;
+    for (k, f) in data.fragments.iter().enumerate() {
+        ply::write_ply(&frag_dir.join(format!("cloud_bin_{k}.ply")), &f.points)?;
+    }
+    let n = data.fragments.len();
+    let hi: Vec<&PairRecord> = data.pairs.iter().filter(|p| p.overlap > cfg.lo_overlap).collect();
+    let lo: Vec<&PairRecord> = data.pairs.iter().filter(|p| p.overlap <= cfg.lo_overlap).collect();
+    for (bench, set) in [("3DMatch", &hi), ("3DLoMatch", &lo)] {
+        let d = out.join("benchmarks").join(bench).join(&data.name);
+        mkdir(&d)?;
+        write(&d.join("gt.log"), &fmt_log(set, n))?;
+        write(&d.join("gt.info"), &fmt_info(set, n))?;
+        write(&d.join("gt_overlap.log"), &fmt_overlap(set))?;
+    }
+    Ok(SceneSummary {
+        name: data.name.clone(),
+        seed: data.seed,
+        fragments: n,
+        points: data.fragments.iter().map(|f| f.points.len()).collect(),
+        pairs_3dmatch: hi.len(),
+        pairs_3dlomatch: lo.len(),
+    })
+}
