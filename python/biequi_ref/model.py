@@ -143,8 +143,10 @@ class BiEquiFormer(nn.Module):
     def fine_scores(self, fine_x: torch.Tensor, fine_y: torch.Tensor, geom_x: CloudGeometry,
                     geom_y: CloudGeometry, pairs_x: torch.Tensor, pairs_y: torch.Tensor):
         """Sinkhorn log-assignments (K, P+1, P+1) for the coarse pairs, with the patch indices and sizes."""
-        px, py = geom_x.patches[pairs_x], geom_y.patches[pairs_y]                 # (K, P) dense positions
         mx, my = geom_x.patch_counts[pairs_x], geom_y.patch_counts[pairs_y]
+        # Pad only to the largest selected patch: padding never changes the result, only the cost.
+        px = geom_x.patches[pairs_x][:, :int(mx.max())]                          # (K, P_x) dense positions
+        py = geom_y.patches[pairs_y][:, :int(my.max())]
         dev = fine_x.device
         fx = fine_x[px.clamp(min=0).to(dev)]
         fy = fine_y[py.clamp(min=0).to(dev)]

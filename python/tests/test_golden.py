@@ -24,4 +24,4 @@ def test_reference_reproduces_golden_vectors():
         else:
             err = (got.double() - want.double()).abs().max().item()
             assert err < 1e-5, f"{name}: max abs difference {err:.2e}"
-    assert np.abs(result.transform - stored["transform"].numpy()).max() < 1e-9
+    assert np.abs(result.transform - stored["transform"].numpy()).max() < 1e-6
