@@ -25,8 +25,9 @@ impl fmt::Display for Cloud {
 pub enum Degeneracy {
     /// Every point has the same coordinates: nothing to register.
     AllIdentical,
-    /// All points lie on one line (second covariance eigenvalue ≤ 1e-12 × the largest): the rotation
-    /// about that line is unobservable, so no unique rigid transform exists.
+    /// The cloud is collinear at the model's resolution: its second principal standard deviation is
+    /// below half the model voxel size (MODEL.md §2), so the rotation about its axis is undetermined.
+    /// Planar clouds are accepted (a rigid transform between planar clouds is still determined).
     Collinear,
 }
 

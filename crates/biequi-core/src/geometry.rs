@@ -32,10 +32,9 @@ pub fn centroid(p: &[Point]) -> Point {
     [c[0] / n, c[1] / n, c[2] / n]
 }
 
-/// The visit order of §2: indices sorted by squared distance to the centroid, ties by index.
+/// The visit order of §2 for a **centred** cloud: indices sorted by `‖p‖²` (x² + y² + z²), ties by index.
 pub fn visit_order(p: &[Point]) -> Vec<usize> {
-    let c = centroid(p);
-    let d: Vec<f64> = p.iter().map(|q| dist2(q, &c)).collect();
+    let d: Vec<f64> = p.iter().map(|q| q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).collect();
     let mut order: Vec<usize> = (0..p.len()).collect();
     order.sort_by(|&a, &b| d[a].total_cmp(&d[b]).then(a.cmp(&b)));
     order
@@ -90,6 +89,7 @@ pub fn subsample_level_naive(p: &[Point], candidates: &[usize], r: f64) -> Vec<u
 }
 
 /// The full pyramid `I_0 ⊃ … ⊃ I_{L−1}` (indices into `p`, each level in visit order), radii v·2^l.
+/// `p` must be centred (MODEL.md §2 step 0; [`crate::Registrar`] centres its inputs).
 pub fn subsample(p: &[Point], voxel: f64, levels: usize) -> Vec<Vec<usize>> {
     let mut out: Vec<Vec<usize>> = Vec::with_capacity(levels);
     let order = visit_order(p);

@@ -136,7 +136,7 @@ struct Prepared {
     centroid: Point,
 }
 
-fn prepare(p: &[Point], cloud: Cloud, scale: f64) -> Result<Prepared> {
+fn prepare(p: &[Point], cloud: Cloud, scale: f64, voxel: f64) -> Result<Prepared> {
     if p.is_empty() {
         return Err(Error::EmptyCloud { cloud });
     }
@@ -150,8 +150,9 @@ fn prepare(p: &[Point], cloud: Cloud, scale: f64) -> Result<Prepared> {
     if points.iter().all(|q| *q == points[0]) || p.iter().all(|q| q == &p[0]) {
         return Err(Error::Degenerate { cloud, kind: Degeneracy::AllIdentical });
     }
+    // MODEL.md §2 (choice): second principal standard deviation below v/2 (model units) = collinear.
     let ev = covariance_eigenvalues(&points);
-    if !(ev[1] > 1e-12 * ev[2]) {
+    if !(ev[1].max(0.0).sqrt() >= 0.5 * voxel) {
         return Err(Error::Degenerate { cloud, kind: Degeneracy::Collinear });
     }
     Ok(Prepared { points, centroid: c })
@@ -233,8 +234,8 @@ impl Registrar {
         }
         let mut timings = Timings::default();
         let t = Instant::now();
-        let x = prepare(reference, Cloud::Reference, scale)?;
-        let y = prepare(source, Cloud::Source, scale)?;
+        let x = prepare(reference, Cloud::Reference, scale, cfg.voxel_size)?;
+        let y = prepare(source, Cloud::Source, scale, cfg.voxel_size)?;
         timings.prepare = t.elapsed().as_secs_f64();
         let (trace, lgr) = self.model.run(&x.points, &y.points, &params, &mut timings)?;
         let lgr = lgr?;

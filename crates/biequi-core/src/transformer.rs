@@ -116,7 +116,10 @@ impl GeoEmbedding {
                         let cr = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
                         let sn = (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
                         let cs = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-                        let ang = (sn.atan2(cs) * inv_sa) as f32;
+                        // j = i gives b = 0: the dot is a sum of signed zeros. Its sign must not pick
+                        // atan2(0, −0) = π; the reference (a reduction starting from +0) gives 0, and 0
+                        // keeps the diagonal invariant under rotations (which flip the zeros' signs).
+                        let ang = if j == i { 0.0 } else { (sn.atan2(cs) * inv_sa) as f32 };
                         self.sinusoid(ang, &mut abuf[(mi * n + j) * dg..(mi * n + j + 1) * dg]);
                     }
                 }

@@ -261,3 +261,31 @@ fn fnv1a(s: &str) -> u64 {
     }
     h
 }
+
+/// Any numeric tensor of a safetensors file, converted to f64 (for golden files and tests).
+#[derive(Debug, Clone)]
+pub struct AnyTensor {
+    /// Shape.
+    pub shape: Vec<usize>,
+    /// Values (f32, f64, i64 and i32 convert exactly within 2^53).
+    pub data: Vec<f64>,
+}
+
+/// Read every tensor of a safetensors file (F32, F64, I64, I32) as f64, plus its metadata.
+pub fn read_any(bytes: &[u8]) -> Result<(BTreeMap<String, AnyTensor>, HashMap<String, String>), WeightsError> {
+    let st = SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Parse(e.to_string()))?;
+    let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| WeightsError::Parse(e.to_string()))?;
+    let mut out = BTreeMap::new();
+    for (name, view) in st.tensors() {
+        let b = view.data();
+        let data: Vec<f64> = match view.dtype() {
+            Dtype::F32 => b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+            Dtype::F64 => b.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect(),
+            Dtype::I64 => b.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+            Dtype::I32 => b.chunks_exact(4).map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
+            d => return Err(WeightsError::Dtype { name, got: format!("{d:?}") }),
+        };
+        out.insert(name, AnyTensor { shape: view.shape().to_vec(), data });
+    }
+    Ok((out, meta.metadata().clone().unwrap_or_default()))
+}
