@@ -95,36 +95,38 @@ def list_pairs(root, benchmarks=("3DMatch", "3DLoMatch")) -> List[Pair]:
     return pairs
 
 
-def cap_points(points: np.ndarray, limit: int, start_radius: float) -> np.ndarray:
-    """At most `limit` points by equivariant radius subsampling (the smallest radius found by bisection)."""
-    if len(points) <= limit:
-        return points
+def cap_points(points: np.ndarray, spacing: float, limit: int) -> np.ndarray:
+    """Equivariant thinning for training: radius-subsample at `spacing`, then, while more than `limit` points
+    remain, subsample the kept points again at a 1.25× larger radius. Returns the kept points in input order."""
     centred = points - points.mean(0)
     order = visit_order(centred)
-    lo, hi = 0.0, start_radius
-    while len(radius_subsample(centred, order, hi)) > limit:
-        lo, hi = hi, hi * 1.5
-    for _ in range(8):
-        mid = 0.5 * (lo + hi)
-        if len(radius_subsample(centred, order, mid)) > limit:
-            lo = mid
-        else:
-            hi = mid
-    return points[np.sort(radius_subsample(centred, order, hi))]
+    kept = radius_subsample(centred, order, spacing)
+    radius = spacing
+    while limit and len(kept) > limit:
+        radius *= 1.25
+        kept = radius_subsample(centred, kept, radius)
+    return points[np.sort(kept)]
 
 
 class FragmentCache:
-    """Loads fragments once, capped; keyed by (scene, id)."""
+    """Loads fragments once, thinned by `cap_points`; keyed by (scene, id), optionally cached on disk."""
 
-    def __init__(self, root, limit: Optional[int], start_radius: float):
-        self.root, self.limit, self.start_radius = Path(root), limit, start_radius
+    def __init__(self, root, spacing: Optional[float], limit: Optional[int], disk: Optional[Path] = None):
+        self.root, self.spacing, self.limit, self.disk = Path(root), spacing, limit, disk
         self._cache: Dict[tuple, np.ndarray] = {}
 
     def get(self, scene: str, k: int) -> np.ndarray:
         key = (scene, k)
         if key not in self._cache:
-            pts = read_ply(self.root / "fragments" / scene / f"cloud_bin_{k}.ply")
-            if self.limit:
-                pts = cap_points(pts, self.limit, self.start_radius)
+            cached = self.disk / scene / f"{k}.npy" if self.disk else None
+            if cached is not None and cached.exists():
+                pts = np.load(cached)
+            else:
+                pts = read_ply(self.root / "fragments" / scene / f"cloud_bin_{k}.ply")
+                if self.spacing:
+                    pts = cap_points(pts, self.spacing, self.limit or 0)
+                if cached is not None:
+                    cached.parent.mkdir(parents=True, exist_ok=True)
+                    np.save(cached, pts)
             self._cache[key] = pts
         return self._cache[key]

@@ -68,14 +68,19 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="training dataset root (3DMatch layout)")
     p.add_argument("--val-data", help="validation dataset root (3DMatch layout)")
-    p.add_argument("--val-pairs", type=int, default=40, help="validation pairs evaluated each epoch")
+    p.add_argument("--val-pairs", type=int, default=24, help="validation pairs evaluated each epoch")
+    p.add_argument("--val-point-limit", type=int, default=20000, help="cap per validation cloud (3DMatch size)")
     p.add_argument("--run", required=True, help="run directory for checkpoints and logs (outside the repo)")
     p.add_argument("--config", choices=sorted(CONFIGS), default="small")
     p.add_argument("--epochs", type=int, default=40)
     p.add_argument("--lr", type=float, default=1e-4)
     p.add_argument("--lr-decay", type=float, default=0.95, help="per-epoch multiplicative decay")
     p.add_argument("--weight-decay", type=float, default=1e-6)
-    p.add_argument("--point-limit", type=int, default=6000, help="cap per cloud (equivariant radius subsampling)")
+    p.add_argument("--spacing", type=float, default=0.0125,
+                   help="thin every cloud (train and validation) by radius subsampling at this spacing, metres "
+                        "(0.0125: the spacing of preprocessed 3DMatch fragments)")
+    p.add_argument("--point-limit", type=int, default=6000,
+                   help="cap per training cloud: thin further at growing radii (equivariant) until below")
     p.add_argument("--max-pairs", type=int, default=0, help="use only the first N training pairs (0: all)")
     p.add_argument("--checkpoint-every", type=int, default=100)
     p.add_argument("--stop-after", type=int, default=0,
@@ -96,9 +101,9 @@ def main(argv=None):
     if not pairs:
         raise SystemExit(f"no pairs under {args.data}/benchmarks")
     val_pairs = list_pairs(args.val_data)[:args.val_pairs] if args.val_data else []
-    limit_radius = config.voxel_size / 2
-    cache = FragmentCache(args.data, args.point_limit, limit_radius)
-    val_cache = FragmentCache(args.val_data, None, limit_radius) if args.val_data else None
+    cache = FragmentCache(args.data, args.spacing, args.point_limit, run / "fragments")
+    val_cache = (FragmentCache(args.val_data, args.spacing, args.val_point_limit, run / "val_fragments")
+                 if args.val_data else None)
 
     torch.manual_seed(args.seed)
     model = BiEquiFormer(config).to(device)
