@@ -53,6 +53,10 @@ pub struct CameraConfig {
     pub base_dropout: f64,
     /// Cast every n-th pixel in u and v (2), cycling the phase over frames.
     pub pixel_stride: u32,
+    /// Raw measurements that each cast sample stands for and averages, as TSDF fusion of all the
+    /// fragment's frames at full resolution would (0 = set it to `frame_stride · pixel_stride²`, 20 with
+    /// the defaults; 1 = raw single-frame depth). See [`CameraConfig::measure_fused`].
+    pub fusion_average: u32,
 }
 
 impl Default for CameraConfig {
@@ -74,6 +78,7 @@ impl Default for CameraConfig {
             edge_jump_rel: 0.02,
             base_dropout: 0.01,
             pixel_stride: 2,
+            fusion_average: 0,
         }
     }
 }
@@ -85,6 +90,41 @@ impl CameraConfig {
         self.disparity_subpixel = 0.0;
         self.base_dropout = 0.0;
         self
+    }
+
+    /// The mean of `k` independent raw measurements of true depth `z`. For `k = 1` this is [`Self::measure`];
+    /// for larger `k` the exact mean and variance of one quantised noisy measurement are summed over the
+    /// disparity levels within ±5σ, and the result is that mean plus Gaussian noise of variance `var / k`
+    /// (central limit). The quantisation bias survives averaging, as it does in TSDF fusion.
+    pub fn measure_fused(&self, z: f64, k: u32, rng: &mut SplitMix64) -> f64 {
+        if k <= 1 || self.noise_z2 <= 0.0 {
+            return self.measure(z, rng);
+        }
+        if self.disparity_subpixel <= 0.0 {
+            return z + self.noise_z2 * z * z * rng.normal() / (k as f64).sqrt();
+        }
+        // Depth noise σ_z = c·z² is, to first order, disparity noise σ_d = c·fx·b, the same at any depth.
+        let kb = self.fx * self.baseline;
+        let d = kb / z;
+        let sd = self.noise_z2 * kb;
+        let step = 1.0 / self.disparity_subpixel;
+        let lo = ((d - 5.0 * sd) / step).floor() as i64;
+        let hi = ((d + 5.0 * sd) / step).ceil() as i64;
+        let (mut m1, mut m2, mut mass) = (0.0, 0.0, 0.0);
+        for j in lo..=hi {
+            let dj = j as f64 * step;
+            if dj <= 0.0 {
+                continue;
+            }
+            let p = phi((dj + 0.5 * step - d) / sd) - phi((dj - 0.5 * step - d) / sd);
+            let zj = kb / dj;
+            m1 += p * zj;
+            m2 += p * zj * zj;
+            mass += p;
+        }
+        let mean = m1 / mass;
+        let var = (m2 / mass - mean * mean).max(0.0);
+        mean + (var / k as f64).sqrt() * rng.normal()
     }
 
     /// Measured depth for true depth `z`: noise then disparity quantisation.
@@ -102,9 +142,23 @@ impl CameraConfig {
     }
 }
 
+/// Standard normal CDF, via the complementary error function (Numerical Recipes' erfc, |ε| < 1.2e-7).
+fn phi(x: f64) -> f64 {
+    let z = x.abs() / std::f64::consts::SQRT_2;
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let erfc = t * (-z * z - 1.26551223
+        + t * (1.00002368 + t * (0.37409196 + t * (0.09678418 + t * (-0.18628806 + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (-0.82215223 + t * 0.17087277)))))))))
+        .exp();
+    if x >= 0.0 {
+        1.0 - 0.5 * erfc
+    } else {
+        0.5 * erfc
+    }
+}
+
 /// Casts one frame. `pose` is `T_world_cam`; `phase` is the index of the cast frame (selects the pixel-grid
 /// offset). Calls `emit` with each valid point in camera coordinates, in row-major pixel order.
-pub fn render_frame(bvh: &Bvh, cam: &CameraConfig, pose: &Isometry3<f64>, phase: usize, rng: &mut SplitMix64, mut emit: impl FnMut(V3)) {
+pub fn render_frame(bvh: &Bvh, cam: &CameraConfig, pose: &Isometry3<f64>, phase: usize, fusion: u32, rng: &mut SplitMix64, mut emit: impl FnMut(V3)) {
     let s = cam.pixel_stride.max(1) as usize;
     let ou = phase % s;
     let ov = (phase / s) % s;
@@ -163,7 +217,7 @@ pub fn render_frame(bvh: &Bvh, cam: &CameraConfig, pose: &Isometry3<f64>, phase:
             if cam.base_dropout > 0.0 && rng.chance(cam.base_dropout) {
                 continue;
             }
-            let zm = cam.measure(z, rng);
+            let zm = cam.measure_fused(z, fusion, rng);
             if !(zm >= cam.min_depth && zm <= cam.max_depth) {
                 continue;
             }
@@ -179,6 +233,29 @@ mod tests {
     use crate::geom::Primitive;
     use nalgebra::{Rotation3, Translation3, UnitQuaternion};
 
+    #[test]
+    fn fused_measurement_matches_averaged_raw_measurements() {
+        let cam = CameraConfig::default();
+        let mut rng = SplitMix64::new(9);
+        for z in [0.8, 1.7, 3.3] {
+            let n = 20_000;
+            let k = 20;
+            let (mut a1, mut a2, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0);
+            for _ in 0..n {
+                let avg = (0..k).map(|_| cam.measure(z, &mut rng)).sum::<f64>() / k as f64;
+                let f = cam.measure_fused(z, k, &mut rng);
+                a1 += avg;
+                a2 += avg * avg;
+                b1 += f;
+                b2 += f * f;
+            }
+            let (ma, mb) = (a1 / n as f64, b1 / n as f64);
+            let (sa, sb) = ((a2 / n as f64 - ma * ma).sqrt(), (b2 / n as f64 - mb * mb).sqrt());
+            assert!((ma - mb).abs() < 0.05 * sa + 1e-5, "z {z}: mean {ma} vs {mb}");
+            assert!((sa / sb - 1.0).abs() < 0.05, "z {z}: sd {sa} vs {sb}");
+        }
+    }
+
     /// A camera 2 m in front of a wall, looking straight at it: depth is 2 m everywhere, the noise has the
     /// stated σ, quantised depths lie on the disparity lattice, and a wall seen at 85° gives no returns.
     #[test]
@@ -191,7 +268,7 @@ mod tests {
         let mut rng = SplitMix64::new(1);
         let cam = CameraConfig { disparity_subpixel: 0.0, base_dropout: 0.0, ..Default::default() };
         let mut zs = Vec::new();
-        render_frame(&bvh, &cam, &pose, 0, &mut rng, |p| zs.push(p.z));
+        render_frame(&bvh, &cam, &pose, 0, 1, &mut rng, |p| zs.push(p.z));
         assert!(zs.len() > 70_000, "{}", zs.len());
         let mean = zs.iter().sum::<f64>() / zs.len() as f64;
         let sd = (zs.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / zs.len() as f64).sqrt();
@@ -199,7 +276,7 @@ mod tests {
         assert!((sd - 0.0015 * 4.0).abs() < 3e-4, "sd {sd}");
         // Quantised: every depth is fx·b / (k / 8).
         let camq = CameraConfig::default();
-        render_frame(&bvh, &camq, &pose, 1, &mut rng, |p| {
+        render_frame(&bvh, &camq, &pose, 1, 1, &mut rng, |p| {
             let d8 = camq.fx * camq.baseline / p.z * 8.0;
             assert!((d8 - d8.round()).abs() < 1e-6);
         });
@@ -207,7 +284,7 @@ mod tests {
         let yaw = UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), 85f64.to_radians());
         let pose2 = Isometry3::from_parts(pose.translation, yaw * pose.rotation);
         let mut n_centre = 0;
-        render_frame(&bvh, &cam, &pose2, 0, &mut rng, |p| {
+        render_frame(&bvh, &cam, &pose2, 0, 1, &mut rng, |p| {
             if p.x.abs() / p.z < 0.05 {
                 n_centre += 1;
             }

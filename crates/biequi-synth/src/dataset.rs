@@ -76,9 +76,20 @@ pub fn render_fragment(scene: &crate::scene::Scene, poses: &[Isometry3<f64>], cf
     let mut rng = SplitMix64::new(seed);
     let frag_from_world = poses[0].inverse();
     let mut pts: Vec<[f64; 3]> = Vec::new();
-    for (phase, f) in (0..poses.len()).step_by(cfg.frame_stride.max(1)).enumerate() {
-        let t = frag_from_world * poses[f];
-        render_frame(&scene.bvh, &cfg.camera, &poses[f], phase, &mut rng, |p| {
+    let stride = cfg.frame_stride.max(1);
+    let ps = cfg.camera.pixel_stride.max(1);
+    let fusion = if cfg.camera.fusion_average == 0 { stride as u32 * ps * ps } else { cfg.camera.fusion_average };
+    // Tracking error of the fusion: a random walk in the pose used to fuse each frame (the first frame is
+    // exact, so the ground truth between fragments stays exact).
+    let mut drift = Isometry3::identity();
+    for (phase, f) in (0..poses.len()).step_by(stride).enumerate() {
+        if phase > 0 && (cfg.fusion_drift_m > 0.0 || cfg.fusion_drift_deg > 0.0) {
+            let dt = nalgebra::Vector3::new(rng.normal(), rng.normal(), rng.normal()) * cfg.fusion_drift_m;
+            let dr = nalgebra::Vector3::new(rng.normal(), rng.normal(), rng.normal()) * cfg.fusion_drift_deg.to_radians();
+            drift = Isometry3::new(dt, dr) * drift;
+        }
+        let t = frag_from_world * poses[f] * drift;
+        render_frame(&scene.bvh, &cfg.camera, &poses[f], phase, fusion, &mut rng, |p| {
             let q = t * Point3::from(p);
             pts.push([q.x, q.y, q.z]);
         });
@@ -117,10 +128,12 @@ fn overlap_with(grid: &PointGrid, src: &[[f32; 3]], t: &Matrix4<f64>, radius: f6
 
 /// The 3DMatch benchmark's information matrix of a pair, restated: take the correspondences (source points
 /// with a reference point within `radius` under the ground truth), at most 5000 of them (evenly strided
-/// when there are more), each point `p` expressed in the source frame; with `G = [I₃ | −[p]×]`
-/// (3 × 6, translation first) the matrix is `Σ Gᵀ G`. For a small error transform `Δ = T_gt⁻¹ · T_est`
-/// with parameters `e = [t; ω]`, `eᵀ Σ e / Σ₀₀` is then the mean squared displacement of the
-/// correspondences, the quantity the benchmark thresholds.
+/// when there are more), each point `p` the source point mapped into the reference frame; with
+/// `G = [I₃ | −[p]×]` (3 × 6, translation first) the matrix is `Σ Gᵀ G`: for a small rigid error with
+/// parameters `e = [t; ω]` acting on those points, `eᵀ Σ e / Σ₀₀` is the mean squared displacement of the
+/// correspondences, the quantity the benchmark thresholds. (The frame was checked against the real
+/// `gt.info`: its first-order sums match the centroid of the overlap in the reference frame, not in the
+/// source frame; see `examples/compare_real.rs`.)
 pub fn information_matrix(reference: &[[f32; 3]], src: &[[f32; 3]], t_ref_src: &Matrix4<f64>, radius: f64) -> Matrix6<f64> {
     let grid = PointGrid::new(reference, radius);
     info_with(&grid, src, t_ref_src, radius)
@@ -132,8 +145,7 @@ fn info_with(grid: &PointGrid, src: &[[f32; 3]], t: &Matrix4<f64>, radius: f64) 
     let stride = corr.len().div_ceil(5000).max(1);
     let mut info = Matrix6::zeros();
     for &k in corr.iter().step_by(stride) {
-        let p = src[k];
-        let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
+        let [x, y, z] = q[k];
         let m = Matrix3::new(0.0, z, -y, -z, 0.0, x, y, -x, 0.0);
         info.fixed_view_mut::<3, 3>(0, 0).add_assign(&Matrix3::identity());
         info.fixed_view_mut::<3, 3>(0, 3).add_assign(&m);

@@ -112,6 +112,30 @@ impl<'a> PointGrid<'a> {
         best
     }
 
+    /// Calls `f(index, squared distance)` for every point within `r` (≤ cell) of `q`.
+    pub fn for_each_within(&self, q: [f64; 3], r: f64, mut f: impl FnMut(u32, f64)) {
+        let c = cell_of(q, self.inv);
+        if !self.near.contains(&cell_key(c[0], c[1], c[2])) {
+            return;
+        }
+        let r2 = r * r;
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(&(a, b)) = self.ranges.get(&cell_key(c[0] + dx, c[1] + dy, c[2] + dz)) {
+                        for &i in &self.order[a as usize..b as usize] {
+                            let p = self.pts[i as usize];
+                            let d2 = (p[0] as f64 - q[0]).powi(2) + (p[1] as f64 - q[1]).powi(2) + (p[2] as f64 - q[2]).powi(2);
+                            if d2 <= r2 {
+                                f(i, d2);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     /// Whether any point lies within `r` (≤ cell) of `q`.
     pub fn any_within(&self, q: [f64; 3], r: f64) -> bool {
         let c = cell_of(q, self.inv);

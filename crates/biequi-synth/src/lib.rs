@@ -46,6 +46,7 @@ pub mod grid;
 pub mod ply;
 pub mod rng;
 pub mod scene;
+pub mod stats;
 pub mod trajectory;
 
 pub use camera::CameraConfig;
@@ -103,6 +104,11 @@ pub struct SynthConfig {
     pub frame_stride: usize,
     /// Voxel size of the deterministic thinning (0.006).
     pub voxel_size: f64,
+    /// Tracking error of the fusion, per cast frame: a random walk with these standard deviations per
+    /// step in translation, m (0.0005), and rotation, degrees (0.02), applied to the pose each frame is
+    /// fused with (never to a fragment's first frame, so the ground truth stays exact).
+    pub fusion_drift_m: f64,
+    pub fusion_drift_deg: f64,
     /// Radius for the overlap and the correspondences of `gt.info` (0.0375).
     pub overlap_radius: f64,
     /// Pairs below this overlap are dropped (0.1).
@@ -122,6 +128,8 @@ impl Default for SynthConfig {
             frames_per_fragment: 50,
             frame_stride: 5,
             voxel_size: 0.006,
+            fusion_drift_m: 0.0005,
+            fusion_drift_deg: 0.02,
             overlap_radius: 0.0375,
             min_overlap: 0.1,
             lo_overlap: 0.3,

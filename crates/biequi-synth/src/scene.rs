@@ -572,7 +572,7 @@ impl<'r> Builder<'r> {
     fn furnish(&mut self, ri: usize, kind: RoomKind) {
         let r = self.rects[ri].clone();
         let area = r.w() * r.d();
-        let n_main = ((area / 5.0).round() as i64).clamp(1, 6);
+        let n_main = ((area / 3.5).round() as i64).clamp(1, 8);
         use RoomKind::*;
         let main: &[fn(&mut Self, usize)] = match kind {
             Living => &[Self::sofa, Self::table_with_chairs, Self::shelf, Self::tv_stand, Self::cabinet, Self::lamp],
@@ -589,7 +589,7 @@ impl<'r> Builder<'r> {
             let f = *self.rng.pick(main);
             f(self, ri);
         }
-        let n_small = self.rng.int(1, 4);
+        let n_small = self.rng.int(2, 6);
         for _ in 0..n_small {
             let f = *self.rng.pick(&[Self::box_stack as fn(&mut Self, usize), Self::bin, Self::plant, Self::chair_free, Self::floor_clutter]);
             f(self, ri);
@@ -981,7 +981,7 @@ impl<'r> Builder<'r> {
 
     /// Small objects on a surface of size w × d at height z in frame `fr`.
     fn clutter_on(&mut self, fr: &Frame2, w: f64, d: f64, z: f64, max_n: i64) {
-        let n = self.rng.int(0, max_n);
+        let n = self.rng.int(max_n / 2, max_n + 2);
         for _ in 0..n {
             let lx = self.rng.range(-w / 2.0, w / 2.0);
             let ly = self.rng.range(-d / 2.0, d / 2.0);

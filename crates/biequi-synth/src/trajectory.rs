@@ -16,7 +16,7 @@ use std::f64::consts::TAU;
 pub struct TrajectoryConfig {
     /// Frame rate of the sensor, Hz (30).
     pub fps: f64,
-    /// Mean walking speed, drawn per scene, m/s (0.2 – 0.45).
+    /// Mean walking speed, drawn per scene, m/s (0.1 – 0.3: scanning, not strolling).
     pub speed_min: f64,
     pub speed_max: f64,
     /// Camera height, drawn per scene, m (1.1 – 1.7).
@@ -35,8 +35,8 @@ impl Default for TrajectoryConfig {
     fn default() -> Self {
         Self {
             fps: 30.0,
-            speed_min: 0.2,
-            speed_max: 0.45,
+            speed_min: 0.1,
+            speed_max: 0.3,
             height_min: 1.1,
             height_max: 1.7,
             roll_deg: 4.0,
@@ -169,6 +169,42 @@ fn waypoints(scene: &Scene, length: f64, cfg: &TrajectoryConfig, rng: &mut Split
     pts
 }
 
+/// A point worth looking at from `from`: with probability 0.8, the top of a random piece of furniture or
+/// a point on a wall, 0.9–2.6 m away horizontally.
+fn look_target(scene: &Scene, from: V3, rng: &mut SplitMix64) -> Option<V3> {
+    if !rng.chance(0.8) {
+        return None;
+    }
+    let mut cands: Vec<V3> = Vec::new();
+    for f in &scene.footprints {
+        if f.height > 0.0 {
+            cands.push(V3::new(0.5 * (f.min[0] + f.max[0]), 0.5 * (f.min[1] + f.max[1]), f.height.min(1.6) * 0.8));
+        }
+    }
+    for r in &scene.rects {
+        for _ in 0..3 {
+            let z = rng.range(0.3, 1.6);
+            let u = rng.f64();
+            cands.push(V3::new(r.x0 + u * (r.x1 - r.x0), r.y0, z));
+            cands.push(V3::new(r.x0 + u * (r.x1 - r.x0), r.y1, z));
+            cands.push(V3::new(r.x0, r.y0 + u * (r.y1 - r.y0), z));
+            cands.push(V3::new(r.x1, r.y0 + u * (r.y1 - r.y0), z));
+        }
+    }
+    let near: Vec<V3> = cands
+        .into_iter()
+        .filter(|c| {
+            let d = (c.x - from.x).hypot(c.y - from.y);
+            (0.9..=2.6).contains(&d)
+        })
+        .collect();
+    if near.is_empty() {
+        None
+    } else {
+        Some(*rng.pick(&near))
+    }
+}
+
 /// Centripetal Catmull–Rom point between p1 and p2 at u ∈ [0, 1].
 fn catmull_rom(p0: V3, p1: V3, p2: V3, p3: V3, u: f64) -> V3 {
     let knot = |a: V3, b: V3| (b - a).norm().sqrt().max(1e-4);
@@ -215,8 +251,15 @@ pub fn camera_path(scene: &Scene, n_frames: usize, cfg: &TrajectoryConfig, rng: 
         let next = if k + 1 < pos.len() { pos[k + 1] } else { pos[k] * 2.0 - pos[k - 1] };
         let dir = next - pos[k];
         let travel = if dir.x.hypot(dir.y) < 1e-6 { prev_yaw.unwrap_or(0.0) } else { dir.y.atan2(dir.x) };
-        let (off, dist, dz) = if wps[k].1 { (0.0, 2.0, -0.2) } else { (rng.range(-1.4, 1.4), rng.range(1.5, 3.0), rng.range(0.2, 1.3) - height) };
-        let mut yaw = travel + off;
+        let (mut yaw, dist, dz) = if wps[k].1 {
+            (travel, 2.0, -0.2)
+        } else if let Some(t) = look_target(scene, pos[k], rng) {
+            // Something to scan: a piece of furniture or a stretch of wall 0.9–2.6 m away.
+            let d = t - pos[k];
+            (d.y.atan2(d.x), d.x.hypot(d.y), t.z - height)
+        } else {
+            (travel + rng.range(-1.4, 1.4), rng.range(1.5, 3.0), rng.range(0.2, 1.3) - height)
+        };
         if let Some(p) = prev_yaw {
             yaw = p + (yaw - p + std::f64::consts::PI).rem_euclid(TAU) - std::f64::consts::PI;
         }
@@ -269,10 +312,10 @@ pub fn camera_path(scene: &Scene, n_frames: usize, cfg: &TrajectoryConfig, rng: 
             (seg0, u0)
         };
         let mut p = spline(&pos, seg, u);
-        // Two cascaded first-order lags (τ = 0.4 s) and a 90°/s rate limit: the hand turns smoothly.
+        // Two cascaded first-order lags (τ = 0.5 s) and a 45°/s rate limit: the hand turns smoothly.
         let raw = spline(&look, seg, u);
-        let alpha = 1.0 - (-1.0 / (0.4 * cfg.fps)).exp();
-        let max_step = 90f64.to_radians() / cfg.fps;
+        let alpha = 1.0 - (-1.0 / (0.5 * cfg.fps)).exp();
+        let max_step = 45f64.to_radians() / cfg.fps;
         let (v1, v2) = match lag {
             None => (raw, raw),
             Some((a, b)) => {
