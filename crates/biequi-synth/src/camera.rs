@@ -142,6 +142,67 @@ impl CameraConfig {
     }
 }
 
+/// [`CameraConfig::measure_fused`] made fast: the first two moments of the quantisation offset
+/// `δ = d_q − d` depend only on where `d` falls between two disparity levels, so they are tabulated once
+/// (1024 bins, linear interpolation) and carried to depth with `Z = fx·b/(d + δ)` to second order
+/// (relative error ~ (δ/d)³, below 1e-5 inside the 5 m range).
+#[derive(Clone, Debug)]
+pub struct FusedNoise {
+    k: u32,
+    kb: f64,
+    step: f64,
+    /// E[δ] and E[δ²] in disparity pixels at fractional positions 0, 1/N, ..., 1.
+    table: Vec<(f64, f64)>,
+}
+
+const FUSED_BINS: usize = 1024;
+
+impl FusedNoise {
+    /// `None` when the exact per-sample path should be used (k ≤ 1, no noise or no quantisation).
+    pub fn new(cam: &CameraConfig, k: u32) -> Option<Self> {
+        if k <= 1 || cam.noise_z2 <= 0.0 || cam.disparity_subpixel <= 0.0 {
+            return None;
+        }
+        let kb = cam.fx * cam.baseline;
+        let sd = cam.noise_z2 * kb;
+        let step = 1.0 / cam.disparity_subpixel;
+        let reach = (5.0 * sd / step).ceil() as i64 + 1;
+        let table = (0..=FUSED_BINS)
+            .map(|b| {
+                // d sits a fraction `f` of a step above level 0.
+                let d = b as f64 / FUSED_BINS as f64 * step;
+                let (mut m1, mut m2, mut mass) = (0.0, 0.0, 0.0);
+                for j in -reach..=reach + 1 {
+                    let dj = j as f64 * step;
+                    let p = phi((dj + 0.5 * step - d) / sd) - phi((dj - 0.5 * step - d) / sd);
+                    m1 += p * (dj - d);
+                    m2 += p * (dj - d) * (dj - d);
+                    mass += p;
+                }
+                (m1 / mass, m2 / mass)
+            })
+            .collect();
+        Some(FusedNoise { k, kb, step, table })
+    }
+
+    pub fn sample(&self, z: f64, rng: &mut SplitMix64) -> f64 {
+        let d = self.kb / z;
+        let x = d / self.step;
+        let f = (x - x.floor()) * FUSED_BINS as f64;
+        let b = (f as usize).min(FUSED_BINS - 1);
+        let w = f - b as f64;
+        let (a0, a1) = self.table[b];
+        let (b0, b1) = self.table[b + 1];
+        let e1 = a0 + w * (b0 - a0);
+        let e2 = a1 + w * (b1 - a1);
+        // Z = kb/(d+δ) ≈ (kb/d)(1 − δ/d + δ²/d²).
+        let z0 = self.kb / d;
+        let mean = z0 * (1.0 - e1 / d + e2 / (d * d));
+        let var = (z0 / d).powi(2) * (e2 - e1 * e1).max(0.0);
+        mean + (var / self.k as f64).sqrt() * rng.normal()
+    }
+}
+
 /// Standard normal CDF, via the complementary error function (Numerical Recipes' erfc, |ε| < 1.2e-7).
 fn phi(x: f64) -> f64 {
     let z = x.abs() / std::f64::consts::SQRT_2;
@@ -158,7 +219,15 @@ fn phi(x: f64) -> f64 {
 
 /// Casts one frame. `pose` is `T_world_cam`; `phase` is the index of the cast frame (selects the pixel-grid
 /// offset). Calls `emit` with each valid point in camera coordinates, in row-major pixel order.
-pub fn render_frame(bvh: &Bvh, cam: &CameraConfig, pose: &Isometry3<f64>, phase: usize, fusion: u32, rng: &mut SplitMix64, mut emit: impl FnMut(V3)) {
+pub fn render_frame(
+    bvh: &Bvh,
+    cam: &CameraConfig,
+    pose: &Isometry3<f64>,
+    phase: usize,
+    fusion: Option<&FusedNoise>,
+    rng: &mut SplitMix64,
+    mut emit: impl FnMut(V3),
+) {
     let s = cam.pixel_stride.max(1) as usize;
     let ou = phase % s;
     let ov = (phase / s) % s;
@@ -217,7 +286,10 @@ pub fn render_frame(bvh: &Bvh, cam: &CameraConfig, pose: &Isometry3<f64>, phase:
             if cam.base_dropout > 0.0 && rng.chance(cam.base_dropout) {
                 continue;
             }
-            let zm = cam.measure_fused(z, fusion, rng);
+            let zm = match fusion {
+                Some(f) => f.sample(z, rng),
+                None => cam.measure(z, rng),
+            };
             if !(zm >= cam.min_depth && zm <= cam.max_depth) {
                 continue;
             }
@@ -237,13 +309,15 @@ mod tests {
     fn fused_measurement_matches_averaged_raw_measurements() {
         let cam = CameraConfig::default();
         let mut rng = SplitMix64::new(9);
-        for z in [0.8, 1.7, 3.3] {
+        let fast = FusedNoise::new(&cam, 20).unwrap();
+        for z in [0.8, 1.7, 3.3, 4.9] {
             let n = 20_000;
             let k = 20;
             let (mut a1, mut a2, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0);
             for _ in 0..n {
                 let avg = (0..k).map(|_| cam.measure(z, &mut rng)).sum::<f64>() / k as f64;
-                let f = cam.measure_fused(z, k, &mut rng);
+                let f = fast.sample(z, &mut rng);
+                let _ = cam.measure_fused(z, k, &mut rng);
                 a1 += avg;
                 a2 += avg * avg;
                 b1 += f;
@@ -268,7 +342,7 @@ mod tests {
         let mut rng = SplitMix64::new(1);
         let cam = CameraConfig { disparity_subpixel: 0.0, base_dropout: 0.0, ..Default::default() };
         let mut zs = Vec::new();
-        render_frame(&bvh, &cam, &pose, 0, 1, &mut rng, |p| zs.push(p.z));
+        render_frame(&bvh, &cam, &pose, 0, None, &mut rng, |p| zs.push(p.z));
         assert!(zs.len() > 70_000, "{}", zs.len());
         let mean = zs.iter().sum::<f64>() / zs.len() as f64;
         let sd = (zs.iter().map(|z| (z - mean).powi(2)).sum::<f64>() / zs.len() as f64).sqrt();
@@ -276,7 +350,7 @@ mod tests {
         assert!((sd - 0.0015 * 4.0).abs() < 3e-4, "sd {sd}");
         // Quantised: every depth is fx·b / (k / 8).
         let camq = CameraConfig::default();
-        render_frame(&bvh, &camq, &pose, 1, 1, &mut rng, |p| {
+        render_frame(&bvh, &camq, &pose, 1, None, &mut rng, |p| {
             let d8 = camq.fx * camq.baseline / p.z * 8.0;
             assert!((d8 - d8.round()).abs() < 1e-6);
         });
@@ -284,7 +358,7 @@ mod tests {
         let yaw = UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), 85f64.to_radians());
         let pose2 = Isometry3::from_parts(pose.translation, yaw * pose.rotation);
         let mut n_centre = 0;
-        render_frame(&bvh, &cam, &pose2, 0, 1, &mut rng, |p| {
+        render_frame(&bvh, &cam, &pose2, 0, None, &mut rng, |p| {
             if p.x.abs() / p.z < 0.05 {
                 n_centre += 1;
             }

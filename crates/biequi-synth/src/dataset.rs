@@ -78,7 +78,8 @@ pub fn render_fragment(scene: &crate::scene::Scene, poses: &[Isometry3<f64>], cf
     let mut pts: Vec<[f64; 3]> = Vec::new();
     let stride = cfg.frame_stride.max(1);
     let ps = cfg.camera.pixel_stride.max(1);
-    let fusion = if cfg.camera.fusion_average == 0 { stride as u32 * ps * ps } else { cfg.camera.fusion_average };
+    let k = if cfg.camera.fusion_average == 0 { stride as u32 * ps * ps } else { cfg.camera.fusion_average };
+    let fusion = crate::camera::FusedNoise::new(&cfg.camera, k);
     // Tracking error of the fusion: a random walk in the pose used to fuse each frame (the first frame is
     // exact, so the ground truth between fragments stays exact).
     let mut drift = Isometry3::identity();
@@ -89,7 +90,7 @@ pub fn render_fragment(scene: &crate::scene::Scene, poses: &[Isometry3<f64>], cf
             drift = Isometry3::new(dt, dr) * drift;
         }
         let t = frag_from_world * poses[f] * drift;
-        render_frame(&scene.bvh, &cfg.camera, &poses[f], phase, fusion, &mut rng, |p| {
+        render_frame(&scene.bvh, &cfg.camera, &poses[f], phase, fusion.as_ref(), &mut rng, |p| {
             let q = t * Point3::from(p);
             pts.push([q.x, q.y, q.z]);
         });
@@ -142,6 +143,11 @@ pub fn information_matrix(reference: &[[f32; 3]], src: &[[f32; 3]], t_ref_src: &
 fn info_with(grid: &PointGrid, src: &[[f32; 3]], t: &Matrix4<f64>, radius: f64) -> Matrix6<f64> {
     let q = transform_points(t, src);
     let corr: Vec<usize> = (0..src.len()).filter(|&k| grid.any_within(q[k], radius)).collect();
+    info_from(&q, &corr)
+}
+
+/// Σ GᵀG over at most 5000 of the correspondences `corr` (indices into the mapped source points `q`).
+fn info_from(q: &[[f64; 3]], corr: &[usize]) -> Matrix6<f64> {
     let stride = corr.len().div_ceil(5000).max(1);
     let mut info = Matrix6::zeros();
     for &k in corr.iter().step_by(stride) {
@@ -163,10 +169,11 @@ pub fn generate_scene_data(cfg: &SynthConfig, seed: u64) -> SceneData {
     let n_frag = cfg.fragments_per_scene;
     let fpf = cfg.frames_per_fragment.max(1);
     let mut rng = SplitMix64::new(child_seed(seed, 1));
-    let poses = crate::trajectory::camera_path(&scene, n_frag * fpf, &cfg.trajectory, &mut rng);
+    let period = fpf + cfg.frames_between_fragments;
+    let poses = crate::trajectory::camera_path(&scene, n_frag * period, &cfg.trajectory, &mut rng);
     let fragments: Vec<Fragment> = (0..n_frag)
         .into_par_iter()
-        .map(|k| render_fragment(&scene, &poses[k * fpf..(k + 1) * fpf], cfg, child_seed(seed, 1000 + k as u64)))
+        .map(|k| render_fragment(&scene, &poses[k * period..k * period + fpf], cfg, child_seed(seed, 1000 + k as u64)))
         .collect();
     let pairs = find_pairs(&fragments, cfg);
     SceneData { name: scene_name(seed), seed, fragments, pairs }
@@ -190,11 +197,13 @@ pub fn find_pairs(fragments: &[Fragment], cfg: &SynthConfig) -> Vec<PairRecord> 
             if overlap_with(&grids[i], src, &t, r, 16) < 0.5 * cfg.min_overlap {
                 return None;
             }
-            let ov = overlap_with(&grids[i], src, &t, r, 1);
+            let q = transform_points(&t, src);
+            let corr: Vec<usize> = (0..src.len()).filter(|&k| grids[i].any_within(q[k], r)).collect();
+            let ov = corr.len() as f64 / src.len() as f64;
             if ov < cfg.min_overlap {
                 return None;
             }
-            let info = info_with(&grids[i], src, &t, r);
+            let info = info_from(&q, &corr);
             Some(PairRecord { i, j, overlap: ov, t_ref_src: t, info })
         })
         .collect()

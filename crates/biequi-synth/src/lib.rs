@@ -95,10 +95,14 @@ pub struct SynthConfig {
     pub seed: u64,
     /// Number of scenes (100).
     pub num_scenes: usize,
-    /// Fragments per scene, consecutive along one trajectory (16).
+    /// Fragments per scene, along one trajectory (16).
     pub fragments_per_scene: usize,
     /// Depth frames fused into one fragment (50, as in 3DMatch).
     pub frames_per_fragment: usize,
+    /// Frames skipped between the end of one fragment and the start of the next (50): the walk goes on
+    /// while nothing is recorded, so a scene's fragments spread over more of it and low-overlap pairs
+    /// are common.
+    pub frames_between_fragments: usize,
     /// Cast every n-th of those frames (5): with the camera's pixel stride this trades rays for time; the
     /// fused cloud is thinned to `voxel_size` anyway.
     pub frame_stride: usize,
@@ -126,6 +130,7 @@ impl Default for SynthConfig {
             num_scenes: 100,
             fragments_per_scene: 16,
             frames_per_fragment: 50,
+            frames_between_fragments: 50,
             frame_stride: 5,
             voxel_size: 0.006,
             fusion_drift_m: 0.0005,
