@@ -4,7 +4,7 @@
 //! writes `OUT_PREFIX_view.png` (the fragment seen from behind and above its first camera, shaded by
 //! depth-gradient) and `OUT_PREFIX_top.png` (top view of the fragment in world coordinates).
 
-use biequi_synth::{generate_scene_data, SynthConfig};
+use biequi_synth::SynthConfig;
 use nalgebra::{Point3, Rotation3, Vector3};
 
 fn crc32(data: &[u8]) -> u32 {
@@ -64,7 +64,10 @@ fn main() {
     let nfrag: usize = a.get(4).map_or(k + 2, |s| s.parse().unwrap());
     let prefix = a.get(3).cloned().unwrap_or_else(|| "/tmp/preview".into());
     let cfg = SynthConfig { fragments_per_scene: nfrag.max(k + 2), ..Default::default() };
-    let data = generate_scene_data(&cfg, seed);
+    // BIEQUI_ASSETS=DIR mixes in catalogue meshes.
+    let lib = std::env::var_os("BIEQUI_ASSETS").map(|d| biequi_synth::assets::AssetLibrary::load(std::path::Path::new(&d)).expect("mesh library"));
+    let data = biequi_synth::dataset::generate_scene_data_with(&cfg, seed, lib.as_ref());
+    println!("{} catalogue meshes in the scene", data.meshes_used.len());
     let frag = &data.fragments[k];
     println!("scene {} fragment {k}: {} points, {} pairs in the scene", data.name, frag.points.len(), data.pairs.len());
     // Virtual camera: 1.2 m behind and 0.6 m above the first camera, looking at the fragment's centroid.

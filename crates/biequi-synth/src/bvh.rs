@@ -148,7 +148,8 @@ mod tests {
         let mut prims = Vec::new();
         for k in 0..300 {
             let c = V3::new(r.range(-5.0, 5.0), r.range(-5.0, 5.0), r.range(0.0, 3.0));
-            prims.push(match k % 3 {
+            prims.push(match k % 4 {
+                3 => Primitive::triangle(c, c + V3::new(r.range(-0.5, 0.5), r.range(-0.5, 0.5), r.range(-0.5, 0.5)), c + V3::new(r.range(-0.5, 0.5), r.range(-0.5, 0.5), r.range(-0.5, 0.5))),
                 0 => Primitive::obox(c, V3::new(r.range(0.02, 0.5), r.range(0.02, 0.5), r.range(0.02, 0.5)), r.range(0.0, 3.0)),
                 1 => Primitive::cylinder(c, r.range(0.02, 0.4), r.range(0.05, 1.0)),
                 _ => Primitive::sphere(c, r.range(0.02, 0.3)),

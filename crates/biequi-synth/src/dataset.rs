@@ -3,7 +3,8 @@
 use crate::camera::render_frame;
 use crate::grid::{cell_key, CellMap, PointGrid};
 use crate::rng::{child_seed, SplitMix64};
-use crate::scene::generate_scene;
+use crate::assets::AssetLibrary;
+use crate::scene::{generate_scene_with, MeshMix};
 use crate::{ply, SynthConfig, SynthError};
 use nalgebra::{Isometry3, Matrix3, Matrix4, Matrix6, Point3};
 use rayon::prelude::*;
@@ -40,6 +41,8 @@ pub struct SceneData {
     pub fragments: Vec<Fragment>,
     /// Pairs with overlap ≥ `min_overlap`, in (i, j) order.
     pub pairs: Vec<PairRecord>,
+    /// Library indices of the catalogue meshes in the scene.
+    pub meshes_used: Vec<usize>,
 }
 
 /// Directory name of the scene of `seed`.
@@ -164,8 +167,16 @@ fn info_from(q: &[[f64; 3]], corr: &[usize]) -> Matrix6<f64> {
 use std::ops::AddAssign;
 
 /// Generates one scene in memory: scene, trajectory, fragments, and the pairs with their ground truth.
+/// Primitives only; see [`generate_scene_data_with`] for catalogue meshes.
 pub fn generate_scene_data(cfg: &SynthConfig, seed: u64) -> SceneData {
-    let scene = generate_scene(seed);
+    generate_scene_data_with(cfg, seed, None)
+}
+
+/// [`generate_scene_data`] with catalogue meshes mixed in by `cfg.mesh_furniture_share` and
+/// `cfg.mesh_prop_share` when `lib` is given.
+pub fn generate_scene_data_with(cfg: &SynthConfig, seed: u64, lib: Option<&AssetLibrary>) -> SceneData {
+    let mix = lib.map(|lib| MeshMix { lib, furniture_share: cfg.mesh_furniture_share, prop_share: cfg.mesh_prop_share });
+    let scene = generate_scene_with(seed, mix);
     let n_frag = cfg.fragments_per_scene;
     let fpf = cfg.frames_per_fragment.max(1);
     let mut rng = SplitMix64::new(child_seed(seed, 1));
@@ -176,7 +187,7 @@ pub fn generate_scene_data(cfg: &SynthConfig, seed: u64) -> SceneData {
         .map(|k| render_fragment(&scene, &poses[k * period..k * period + fpf], cfg, child_seed(seed, 1000 + k as u64)))
         .collect();
     let pairs = find_pairs(&fragments, cfg);
-    SceneData { name: scene_name(seed), seed, fragments, pairs }
+    SceneData { name: scene_name(seed), seed, fragments, pairs, meshes_used: scene.meshes_used }
 }
 
 /// All pairs i < j whose overlap reaches `min_overlap`. Pairs whose overlap estimated on every 16th source
@@ -218,6 +229,8 @@ pub struct SceneSummary {
     pub points: Vec<usize>,
     pub pairs_3dmatch: usize,
     pub pairs_3dlomatch: usize,
+    /// Number of distinct catalogue meshes in the scene.
+    pub meshes: usize,
 }
 
 fn fmt_log(pairs: &[&PairRecord], n: usize) -> String {
@@ -284,5 +297,6 @@ pub fn write_scene(out: &Path, data: &SceneData, cfg: &SynthConfig) -> Result<Sc
         points: data.fragments.iter().map(|f| f.points.len()).collect(),
         pairs_3dmatch: hi.len(),
         pairs_3dlomatch: lo.len(),
+        meshes: data.meshes_used.len(),
     })
 }

@@ -63,6 +63,8 @@ pub enum Shape {
     /// Cylinder with a vertical axis: base centre (x, y, z0), radius and height.
     Cylinder { base: V3, radius: f64, height: f64 },
     Sphere { centre: V3, radius: f64 },
+    /// Triangle with vertex `a` and edges `e1 = b − a`, `e2 = c − a` (two-sided).
+    Triangle { a: V3, e1: V3, e2: V3 },
 }
 
 /// A primitive: shape plus the probability that the sensor gets no return from it (dark or shiny material).
@@ -102,6 +104,9 @@ impl Primitive {
     pub fn sphere(centre: V3, radius: f64) -> Self {
         Primitive { shape: Shape::Sphere { centre, radius }, dropout: 0.0 }
     }
+    pub fn triangle(a: V3, b: V3, c: V3) -> Self {
+        Primitive { shape: Shape::Triangle { a, e1: b - a, e2: c - a }, dropout: 0.0 }
+    }
     pub fn with_dropout(mut self, p: f32) -> Self {
         self.dropout = p;
         self
@@ -119,6 +124,10 @@ impl Primitive {
             },
             Shape::Sphere { centre, radius } => {
                 Aabb { min: centre - V3::repeat(*radius), max: centre + V3::repeat(*radius) }
+            }
+            Shape::Triangle { a, e1, e2 } => {
+                let (b, c) = (a + e1, a + e2);
+                Aabb { min: a.inf(&b).inf(&c), max: a.sup(&b).sup(&c) }
             }
         }
     }
@@ -200,6 +209,36 @@ impl Primitive {
                 }
                 best
             }
+            Shape::Triangle { a, e1, e2 } => {
+                // Möller–Trumbore.
+                let p = ray.d.cross(e2);
+                let det = e1.dot(&p);
+                if det.abs() < 1e-14 {
+                    return None;
+                }
+                let inv = 1.0 / det;
+                let s = ray.o - a;
+                let u = s.dot(&p) * inv;
+                if !(0.0..=1.0).contains(&u) {
+                    return None;
+                }
+                let q = s.cross(e1);
+                let v = ray.d.dot(&q) * inv;
+                if v < 0.0 || u + v > 1.0 {
+                    return None;
+                }
+                let t = e2.dot(&q) * inv;
+                if t > t_min && t < t_max {
+                    let n = e1.cross(e2);
+                    let len = n.norm();
+                    if len == 0.0 {
+                        return None;
+                    }
+                    Some((t, n / len))
+                } else {
+                    None
+                }
+            }
             Shape::Sphere { centre, radius } => {
                 let oc = ray.o - centre;
                 let b = oc.dot(&ray.d);
@@ -250,6 +289,15 @@ mod tests {
         let (t, n) = c.intersect(&ray([0.1, 0.0, 3.0], [0.0, 0.0, -1.0]), 0.0, 10.0).unwrap();
         assert!((t - 2.0).abs() < 1e-12 && n == V3::new(0.0, 0.0, 1.0));
         assert!(c.intersect(&ray([-2.0, 0.0, 1.5], [1.0, 0.0, 0.0]), 0.0, 10.0).is_none());
+    }
+
+    #[test]
+    fn triangle_hit_and_miss() {
+        let t = Primitive::triangle(V3::new(0.0, 0.0, 2.0), V3::new(1.0, 0.0, 2.0), V3::new(0.0, 1.0, 2.0));
+        let (d, n) = t.intersect(&ray([0.2, 0.2, 0.0], [0.0, 0.0, 1.0]), 0.0, 10.0).unwrap();
+        assert!((d - 2.0).abs() < 1e-12 && (n.z.abs() - 1.0).abs() < 1e-12);
+        assert!(t.intersect(&ray([0.8, 0.8, 0.0], [0.0, 0.0, 1.0]), 0.0, 10.0).is_none());
+        assert!(t.intersect(&ray([0.2, 0.2, 3.0], [0.0, 0.0, 1.0]), 0.0, 10.0).is_none());
     }
 
     #[test]

@@ -38,6 +38,7 @@
 //! println!("{} pairs", summary.pairs_3dmatch + summary.pairs_3dlomatch);
 //! ```
 
+pub mod assets;
 pub mod bvh;
 pub mod camera;
 pub mod dataset;
@@ -121,6 +122,12 @@ pub struct SynthConfig {
     pub lo_overlap: f64,
     pub camera: CameraConfig,
     pub trajectory: TrajectoryConfig,
+    /// Folder of the mesh library (`catalog.tsv`, `meshes/`); `None` = primitives only (None).
+    pub assets_dir: Option<PathBuf>,
+    /// With a library: probability that a piece of furniture is a catalogue mesh (0.5) ...
+    pub mesh_furniture_share: f64,
+    /// ... and that a clutter object is a catalogue prop (0.3).
+    pub mesh_prop_share: f64,
 }
 
 impl Default for SynthConfig {
@@ -140,6 +147,9 @@ impl Default for SynthConfig {
             lo_overlap: 0.3,
             camera: CameraConfig::default(),
             trajectory: TrajectoryConfig::default(),
+            assets_dir: None,
+            mesh_furniture_share: 0.5,
+            mesh_prop_share: 0.3,
         }
     }
 }
@@ -175,20 +185,32 @@ pub struct DatasetSummary {
     pub fragments: usize,
     pub pairs_3dmatch: usize,
     pub pairs_3dlomatch: usize,
+    /// Every catalogue mesh used, with its licence and the credit it requires (empty: primitives only).
+    pub assets: Vec<assets::AssetCredit>,
 }
 
 /// Generates `cfg.num_scenes` scenes into `out_dir` (created if missing), scenes in parallel on the
 /// current rayon pool. The output does not depend on the pool's size.
 pub fn generate_dataset(cfg: &SynthConfig, out_dir: &Path) -> Result<DatasetSummary, SynthError> {
     cfg.validate()?;
+    let lib = match &cfg.assets_dir {
+        Some(d) => Some(assets::AssetLibrary::load(d)?),
+        None => None,
+    };
     std::fs::create_dir_all(out_dir).map_err(|e| SynthError::io(out_dir, e))?;
-    let scenes: Vec<dataset::SceneSummary> = (0..cfg.num_scenes as u64)
+    let done: Vec<(dataset::SceneSummary, Vec<usize>)> = (0..cfg.num_scenes as u64)
         .into_par_iter()
         .map(|k| {
-            let data = generate_scene_data(cfg, cfg.seed + k);
-            dataset::write_scene(out_dir, &data, cfg)
+            let data = dataset::generate_scene_data_with(cfg, cfg.seed + k, lib.as_ref());
+            dataset::write_scene(out_dir, &data, cfg).map(|s| (s, data.meshes_used))
         })
         .collect::<Result<_, _>>()?;
+    let used: std::collections::BTreeSet<usize> = done.iter().flat_map(|(_, m)| m.iter().copied()).collect();
+    let assets = match &lib {
+        Some(lib) => used.iter().map(|&i| lib.credit(i)).collect(),
+        None => Vec::new(),
+    };
+    let scenes: Vec<dataset::SceneSummary> = done.into_iter().map(|(s, _)| s).collect();
     let summary = DatasetSummary {
         generator: GENERATOR_VERSION.to_string(),
         config: cfg.clone(),
@@ -196,6 +218,7 @@ pub fn generate_dataset(cfg: &SynthConfig, out_dir: &Path) -> Result<DatasetSumm
         pairs_3dmatch: scenes.iter().map(|s| s.pairs_3dmatch).sum(),
         pairs_3dlomatch: scenes.iter().map(|s| s.pairs_3dlomatch).sum(),
         scenes,
+        assets,
     };
     let meta = out_dir.join("metadata.json");
     let json = serde_json::to_string_pretty(&summary).expect("summary serialises");

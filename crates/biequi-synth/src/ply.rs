@@ -56,6 +56,16 @@ fn decode(t: &str, b: &[u8], little: bool) -> f64 {
 
 /// Reads the x, y, z of every vertex.
 pub fn read_ply(path: &Path) -> Result<Vec<[f32; 3]>, SynthError> {
+    read_ply_impl(path, false).map(|(v, _)| v)
+}
+
+/// Reads a triangle mesh: vertices and faces (polygons are split into fans). Faces are read from binary
+/// files whose `face` element follows the vertices with one `list` property of vertex indices.
+pub fn read_ply_mesh(path: &Path) -> Result<(Vec<[f32; 3]>, Vec<[u32; 3]>), SynthError> {
+    read_ply_impl(path, true)
+}
+
+fn read_ply_impl(path: &Path, want_faces: bool) -> Result<(Vec<[f32; 3]>, Vec<[u32; 3]>), SynthError> {
     let bad = |msg: String| SynthError::Ply { path: path.to_path_buf(), msg };
     let file = std::fs::File::open(path).map_err(|e| SynthError::io(path, e))?;
     let mut rd = BufReader::new(file);
@@ -65,6 +75,10 @@ pub fn read_ply(path: &Path) -> Result<Vec<[f32; 3]>, SynthError> {
     let mut in_vertex = false;
     let mut props: Vec<(String, String)> = Vec::new();
     let mut first = true;
+    let mut n_face: Option<usize> = None;
+    let mut face_list: Option<(String, String)> = None;
+    let mut in_face = false;
+    let mut after_face = false;
     loop {
         line.clear();
         if rd.read_line(&mut line).map_err(|e| SynthError::io(path, e))? == 0 {
@@ -82,6 +96,13 @@ pub fn read_ply(path: &Path) -> Result<Vec<[f32; 3]>, SynthError> {
         match w.as_slice() {
             ["format", f, _] => format = f.to_string(),
             ["element", name, n] => {
+                if in_face {
+                    after_face = true;
+                }
+                in_face = *name == "face" && n_vertex.is_some() && !after_face;
+                if in_face {
+                    n_face = Some(n.parse().map_err(|_| bad(format!("bad count {n}")))?);
+                }
                 in_vertex = *name == "vertex";
                 if in_vertex {
                     if n_vertex.is_some() || !props.is_empty() {
@@ -93,6 +114,13 @@ pub fn read_ply(path: &Path) -> Result<Vec<[f32; 3]>, SynthError> {
                 }
             }
             ["property", "list", ..] if in_vertex => return Err(bad("list property in vertex".into())),
+            ["property", "list", ct, it, _] if in_face => {
+                if face_list.is_some() {
+                    return Err(bad("more than one face property".into()));
+                }
+                face_list = Some((ct.to_string(), it.to_string()));
+            }
+            ["property", ..] if in_face => return Err(bad("face properties other than one list".into())),
             ["property", t, name] if in_vertex => props.push((t.to_string(), name.to_string())),
             ["end_header"] => break,
             _ => {}
@@ -102,6 +130,7 @@ pub fn read_ply(path: &Path) -> Result<Vec<[f32; 3]>, SynthError> {
     let idx = |c: &str| props.iter().position(|(_, nm)| nm == c).ok_or_else(|| bad(format!("no property {c}")));
     let (ix, iy, iz) = (idx("x")?, idx("y")?, idx("z")?);
     let mut out = Vec::with_capacity(n);
+    let mut faces: Vec<[u32; 3]> = Vec::new();
     match format.as_str() {
         "ascii" => {
             for _ in 0..n {
@@ -131,10 +160,45 @@ pub fn read_ply(path: &Path) -> Result<Vec<[f32; 3]>, SynthError> {
                 };
                 out.push([get(ix), get(iy), get(iz)]);
             }
+            if want_faces {
+                let (Some(nf), Some((ct, it))) = (n_face, face_list.as_ref()) else {
+                    return Err(bad("no face element".into()));
+                };
+                let (cs, is) = (type_size(ct).ok_or_else(|| bad(format!("bad type {ct}")))?, type_size(it).ok_or_else(|| bad(format!("bad type {it}")))?);
+                let mut rest = Vec::new();
+                rd.read_to_end(&mut rest).map_err(|e| SynthError::io(path, e))?;
+                let mut pos = 0usize;
+                let mut idx: Vec<u32> = Vec::with_capacity(8);
+                for _ in 0..nf {
+                    if pos + cs > rest.len() {
+                        return Err(bad("truncated face data".into()));
+                    }
+                    let c = decode(ct, &rest[pos..pos + cs], little) as usize;
+                    pos += cs;
+                    if pos + c * is > rest.len() {
+                        return Err(bad("truncated face data".into()));
+                    }
+                    idx.clear();
+                    for k in 0..c {
+                        let v = decode(it, &rest[pos + k * is..pos + (k + 1) * is], little);
+                        if v < 0.0 || v as usize >= n {
+                            return Err(bad(format!("vertex index {v} out of range")));
+                        }
+                        idx.push(v as u32);
+                    }
+                    pos += c * is;
+                    for k in 1..c.saturating_sub(1) {
+                        faces.push([idx[0], idx[k], idx[k + 1]]);
+                    }
+                }
+            }
         }
         f => return Err(bad(format!("unknown format {f}"))),
     }
-    Ok(out)
+    if want_faces && format == "ascii" {
+        return Err(bad("ASCII meshes are not supported".into()));
+    }
+    Ok((out, faces))
 }
 
 #[cfg(test)]
@@ -154,6 +218,26 @@ mod tests {
         let q = dir.join("b.ply");
         std::fs::write(&q, "ply\nformat ascii 1.0\nelement vertex 2\nproperty double z\nproperty double x\nproperty double y\nproperty uchar red\nend_header\n1 2 3 255\n4 5 6 0\n").unwrap();
         assert_eq!(read_ply(&q).unwrap(), vec![[2.0, 3.0, 1.0], [5.0, 6.0, 4.0]]);
+        // A binary mesh: a quad (split in two) and a triangle.
+        let m = dir.join("m.ply");
+        let mut b = b"ply\nformat binary_little_endian 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nelement face 2\nproperty list uchar int vertex_indices\nend_header\n".to_vec();
+        for v in [[0f32, 0., 0.], [1., 0., 0.], [1., 1., 0.], [0., 1., 0.]] {
+            for c in v {
+                b.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        b.push(4);
+        for i in [0i32, 1, 2, 3] {
+            b.extend_from_slice(&i.to_le_bytes());
+        }
+        b.push(3);
+        for i in [2i32, 3, 0] {
+            b.extend_from_slice(&i.to_le_bytes());
+        }
+        std::fs::write(&m, b).unwrap();
+        let (v, f) = read_ply_mesh(&m).unwrap();
+        assert_eq!(v.len(), 4);
+        assert_eq!(f, vec![[0, 1, 2], [0, 2, 3], [2, 3, 0]]);
         std::fs::remove_dir_all(&dir).ok();
     }
 }

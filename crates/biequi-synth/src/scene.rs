@@ -5,6 +5,7 @@
 //! World frame: metres, z up, floor at z = 0. Everything is decided by one `SplitMix64` stream seeded from
 //! the scene seed, so a seed is a scene.
 
+use crate::assets::{AssetLibrary, MeshRole};
 use crate::bvh::Bvh;
 use crate::geom::{Primitive, V3};
 use crate::rng::SplitMix64;
@@ -51,9 +52,21 @@ pub struct Footprint {
     pub height: f64,
 }
 
+/// Catalogue meshes to mix into the procedural rooms.
+#[derive(Clone, Copy, Debug)]
+pub struct MeshMix<'a> {
+    pub lib: &'a AssetLibrary,
+    /// Probability that a piece of furniture is a catalogue mesh instead of primitives.
+    pub furniture_share: f64,
+    /// Probability that a clutter object is a catalogue prop.
+    pub prop_share: f64,
+}
+
 /// A generated scene.
 #[derive(Clone, Debug)]
 pub struct Scene {
+    /// Library indices of the meshes placed in the scene (sorted).
+    pub meshes_used: Vec<usize>,
     pub seed: u64,
     /// Ceiling height (m).
     pub height: f64,
@@ -183,6 +196,10 @@ enum RoomKind {
 
 struct Builder<'r> {
     rng: &'r mut SplitMix64,
+    mix: Option<MeshMix<'r>>,
+    used: std::collections::BTreeSet<usize>,
+    furniture_meshes: Vec<usize>,
+    prop_meshes: Vec<usize>,
     h: f64,
     rects: Vec<Rect>,
     prims: Vec<Primitive>,
@@ -191,12 +208,22 @@ struct Builder<'r> {
     connections: Vec<Connection>,
 }
 
-/// Build the scene of `seed`.
+/// Build the scene of `seed` from primitives only.
 pub fn generate_scene(seed: u64) -> Scene {
+    generate_scene_with(seed, None)
+}
+
+/// Build the scene of `seed`, with catalogue meshes when `mix` is given (without it the scene is exactly
+/// [`generate_scene`]'s).
+pub fn generate_scene_with(seed: u64, mix: Option<MeshMix<'_>>) -> Scene {
     let mut rng = SplitMix64::new(crate::rng::child_seed(seed, 0x5CE4E));
     let h = rng.range(2.4, 3.1);
     let mut b = Builder {
         rng: &mut rng,
+        mix,
+        used: Default::default(),
+        furniture_meshes: mix.map_or(Vec::new(), |m| m.lib.with_role(MeshRole::Furniture)),
+        prop_meshes: mix.map_or(Vec::new(), |m| m.lib.with_role(MeshRole::Prop)),
         h,
         rects: Vec::new(),
         prims: Vec::new(),
@@ -213,8 +240,8 @@ pub fn generate_scene(seed: u64) -> Scene {
         let kind = room_kinds[b.rects[ri].room];
         b.furnish(ri, kind);
     }
-    let Builder { prims, foot, rects, connections, .. } = b;
-    Scene { seed, height: h, rects, connections, footprints: foot, bvh: Bvh::build(prims) }
+    let Builder { prims, foot, rects, connections, used, .. } = b;
+    Scene { meshes_used: used.into_iter().collect(), seed, height: h, rects, connections, footprints: foot, bvh: Bvh::build(prims) }
 }
 
 impl<'r> Builder<'r> {
@@ -582,12 +609,14 @@ impl<'r> Builder<'r> {
             Storage => &[Self::shelf, Self::shelf, Self::box_stack, Self::tall_cabinet, Self::box_stack],
         };
         // The first item of each list anchors the room; the rest are drawn at random.
-        if !(ri > 0 && self.rects[ri].room == 0 && self.rects.len() > 1 && self.rng.chance(0.5)) {
+        if !(ri > 0 && self.rects[ri].room == 0 && self.rects.len() > 1 && self.rng.chance(0.5)) && !self.mesh_furniture(ri) {
             main[0](self, ri);
         }
         for _ in 0..n_main {
             let f = *self.rng.pick(main);
-            f(self, ri);
+            if !self.mesh_furniture(ri) {
+                f(self, ri);
+            }
         }
         let n_small = self.rng.int(2, 6);
         for _ in 0..n_small {
@@ -597,6 +626,55 @@ impl<'r> Builder<'r> {
         if self.rng.chance(0.7) {
             self.wall_decor(ri);
         }
+    }
+
+    // ---- catalogue meshes ------------------------------------------------------------------------------
+
+    /// Adds mesh `mi`, scaled by `scale` and turned by `quarter` · 90° in frame `fr`.
+    fn add_mesh(&mut self, fr: &Frame2, mi: usize, scale: f64, quarter: i64) {
+        let lib = self.mix.expect("meshes need a library").lib;
+        let th = fr.th + quarter as f64 * std::f64::consts::FRAC_PI_2;
+        let (sn, cs) = th.sin_cos();
+        let place = |v: &V3| V3::new(fr.x + scale * (cs * v.x - sn * v.y), fr.y + scale * (sn * v.x + cs * v.y), fr.z + scale * v.z);
+        for t in &lib.meshes[mi].triangles {
+            self.prims.push(Primitive::triangle(place(&t[0]), place(&t[1]), place(&t[2])));
+        }
+        self.used.insert(mi);
+    }
+
+    /// With probability `furniture_share`, places a catalogue piece of furniture (against a wall or free,
+    /// a quarter turn at random, scaled 0.9–1.1) and returns true; false leaves the slot to primitives.
+    fn mesh_furniture(&mut self, ri: usize) -> bool {
+        let Some(mix) = self.mix else { return false };
+        if self.furniture_meshes.is_empty() || !self.rng.chance(mix.furniture_share) {
+            return false;
+        }
+        let mi = *self.rng.pick(&self.furniture_meshes.clone());
+        let scale = self.rng.range(0.9, 1.1);
+        let quarter = self.rng.int(0, 3);
+        let size = mix.lib.meshes[mi].size * scale;
+        let (w, d) = if quarter % 2 == 0 { (size.x, size.y) } else { (size.y, size.x) };
+        let fr = if self.rng.chance(0.6) { self.place_at_wall(ri, w, d, size.z) } else { self.place_free(ri, w, d, size.z, 0.3, false) };
+        if let Some(fr) = fr {
+            self.add_mesh(&fr, mi, scale, quarter);
+        }
+        true
+    }
+
+    /// With probability `prop_share`, a catalogue prop at `c` (at most `max_w` across); true if placed.
+    fn mesh_prop(&mut self, c: &Frame2, max_w: f64) -> bool {
+        let Some(mix) = self.mix else { return false };
+        if self.prop_meshes.is_empty() || !self.rng.chance(mix.prop_share) {
+            return false;
+        }
+        let fits: Vec<usize> = self.prop_meshes.iter().copied().filter(|&i| mix.lib.meshes[i].size.x.max(mix.lib.meshes[i].size.y) <= max_w).collect();
+        if fits.is_empty() {
+            return false;
+        }
+        let mi = *self.rng.pick(&fits);
+        let scale = self.rng.range(0.9, 1.1);
+        self.add_mesh(c, mi, scale, 0);
+        true
     }
 
     // ---- furniture -------------------------------------------------------------------------------------
@@ -986,6 +1064,9 @@ impl<'r> Builder<'r> {
             let lx = self.rng.range(-w / 2.0, w / 2.0);
             let ly = self.rng.range(-d / 2.0, d / 2.0);
             let c = fr.sub(lx, ly, z, self.rng.range(0.0, std::f64::consts::TAU));
+            if self.mesh_prop(&c, w.min(d).max(0.1)) {
+                continue;
+            }
             match self.rng.int(0, 5) {
                 0 => {
                     // cup / can

@@ -19,6 +19,9 @@ OPTIONS:
   --fragments N        fragments per scene [16]
   --voxel M            thinning voxel size in metres [0.006]
   --threads N          worker threads (0 = all cores); output does not depend on it [0]
+  --assets DIR         mesh library (catalog.tsv + meshes/, e.g. ../shared/assets): mix real furniture
+                       and prop meshes into the rooms; without it, or if DIR is missing, primitives only
+  --mesh-share F       share of furniture that is a catalogue mesh when --assets is given [0.5]
   --config FILE        JSON configuration (as printed by --print-config); flags override it
   --print-config       print the configuration as JSON and exit
   -h, --help           this text
@@ -40,7 +43,7 @@ fn parse() -> Result<(SynthConfig, Option<PathBuf>, usize, bool), String> {
                 std::process::exit(0);
             }
             "--print-config" => print = true,
-            "--out" | "--split" | "--seed" | "--scenes" | "--fragments" | "--voxel" | "--threads" | "--config" => {
+            "--out" | "--split" | "--seed" | "--scenes" | "--fragments" | "--voxel" | "--threads" | "--config" | "--assets" | "--mesh-share" => {
                 let v = args.next().ok_or_else(|| format!("{a} needs a value"))?;
                 flags.push((a, v));
             }
@@ -69,6 +72,16 @@ fn parse() -> Result<(SynthConfig, Option<PathBuf>, usize, bool), String> {
             "--fragments" => cfg.fragments_per_scene = num(k, v)? as usize,
             "--voxel" => cfg.voxel_size = v.parse().map_err(|_| format!("--voxel: not a number: {v}"))?,
             "--threads" => threads = num(k, v)? as usize,
+            "--assets" => {
+                let d = PathBuf::from(v);
+                if d.join("catalog.tsv").is_file() {
+                    cfg.assets_dir = Some(d);
+                } else {
+                    eprintln!("note: no mesh library at {} (no catalog.tsv): primitives only", d.display());
+                    cfg.assets_dir = None;
+                }
+            }
+            "--mesh-share" => cfg.mesh_furniture_share = v.parse().map_err(|_| format!("--mesh-share: not a number: {v}"))?,
             _ => {}
         }
     }
@@ -106,12 +119,13 @@ fn main() -> ExitCode {
         Ok(s) => {
             let pts: usize = s.scenes.iter().flat_map(|x| x.points.iter()).sum();
             eprintln!(
-                "{} scenes, {} fragments ({:.0} points each on average), {} 3DMatch + {} 3DLoMatch pairs in {:.1} s on {} threads -> {}",
+                "{} scenes, {} fragments ({:.0} points each on average), {} 3DMatch + {} 3DLoMatch pairs, {} catalogue meshes used, in {:.1} s on {} threads -> {}",
                 s.scenes.len(),
                 s.fragments,
                 pts as f64 / s.fragments.max(1) as f64,
                 s.pairs_3dmatch,
                 s.pairs_3dlomatch,
+                s.assets.len(),
                 t0.elapsed().as_secs_f64(),
                 pool.current_num_threads(),
                 out.display()
