@@ -20,6 +20,32 @@ pub fn dist2(a: &Point, b: &Point) -> f64 {
     dx * dx + dy * dy + dz * dz
 }
 
+/// Number of low mantissa bits dropped by [`tie_key`] (52 − 20 = 32 significant bits kept).
+pub const TIE_BITS: u32 = 20;
+
+/// The comparison key of a squared distance: `d²` rounded to 32 significant bits (relative quantum
+/// 2⁻³² ≈ 2.3e-10, boundaries at a fixed odd offset of the bit pattern), monotone non-decreasing. Every geometric decision (visit order, radius test, k-NN and
+/// patch order) compares these keys and breaks equal keys by index.
+///
+/// Why: on lattice-like data (voxel-grid-downsampled scans such as the 3DMatch fragments) many distances
+/// tie *exactly* in one pose, and after a rotation the same distances differ by float64 rounding
+/// (~1e-16 relative), so an exact comparison breaks the tie by index in one pose and by rounding in the
+/// other, and equivariance is lost. With keys, both poses see the same tie (unless rounding straddles a
+/// quantum boundary, probability ~1e-6 per tie). Distinct distances closer than 2.3e-10 relative are
+/// treated as ties, which float64 geometry cannot resolve pose-independently anyway.
+#[inline]
+pub fn tie_key(d2: f64) -> f64 {
+    if !(d2.is_finite() && d2 > 0.0) {
+        return d2;
+    }
+    // Round the bit pattern to a multiple of 2^TIE_BITS with the boundary at an arbitrary offset, not at
+    // the midpoint: squared distances of float32-derived coordinates are "round" binary numbers and would
+    // sit exactly on a midpoint boundary, where rounding noise flips the key.
+    const OFFSET: u64 = 0x5A3C7;
+    let mask = !((1u64 << TIE_BITS) - 1);
+    f64::from_bits((d2.to_bits() + OFFSET) & mask)
+}
+
 /// Arithmetic mean of a non-empty cloud (sequential f64 sum).
 pub fn centroid(p: &[Point]) -> Point {
     let mut c = [0.0; 3];
@@ -36,6 +62,7 @@ pub fn centroid(p: &[Point]) -> Point {
 pub fn visit_order(p: &[Point]) -> Vec<usize> {
     let d: Vec<f64> = p.iter().map(|q| q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).collect();
     let mut order: Vec<usize> = (0..p.len()).collect();
+    let d: Vec<f64> = d.into_iter().map(tie_key).collect();
     order.sort_by(|&a, &b| d[a].total_cmp(&d[b]).then(a.cmp(&b)));
     order
 }
@@ -48,10 +75,10 @@ fn cell_of(p: &Point, r: f64) -> [i64; 3] {
 }
 
 /// One level of §2: visit `candidates` (indices into `p`, already in visit order) and keep a point when
-/// no kept point lies at squared distance `< r²`. A hash grid of cell size r accelerates the test and
+/// no kept point lies at squared distance `< r²` (compared as [`tie_key`]s). A hash grid of cell size r accelerates the test and
 /// gives exactly the naive result. Returns the kept indices in visit order.
 pub fn subsample_level(p: &[Point], candidates: &[usize], r: f64) -> Vec<usize> {
-    let r2 = r * r;
+    let r2 = tie_key(r * r);
     let mut grid: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
     let mut kept = Vec::new();
     for &i in candidates {
@@ -61,7 +88,7 @@ pub fn subsample_level(p: &[Point], candidates: &[usize], r: f64) -> Vec<usize> 
             for dy in -1..=1i64 {
                 for dz in -1..=1i64 {
                     if let Some(v) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        if v.iter().any(|&j| dist2(&p[i], &p[j]) < r2) {
+                        if v.iter().any(|&j| tie_key(dist2(&p[i], &p[j])) < r2) {
                             free = false;
                             break 'outer;
                         }
@@ -81,7 +108,7 @@ pub fn subsample_level(p: &[Point], candidates: &[usize], r: f64) -> Vec<usize> 
 pub fn subsample_level_naive(p: &[Point], candidates: &[usize], r: f64) -> Vec<usize> {
     let mut kept: Vec<usize> = Vec::new();
     for &i in candidates {
-        if kept.iter().all(|&j| dist2(&p[i], &p[j]) >= r * r) {
+        if kept.iter().all(|&j| tie_key(dist2(&p[i], &p[j])) >= tie_key(r * r)) {
             kept.push(i);
         }
     }
@@ -102,7 +129,8 @@ pub fn subsample(p: &[Point], voxel: f64, levels: usize) -> Vec<Vec<usize>> {
     out
 }
 
-/// k-NN result: for each query, `k_eff = min(k, |S|)` support indices sorted by (squared distance, index),
+/// k-NN result: for each query, `k_eff = min(k, |S|)` support indices sorted by ([`tie_key`] of the
+/// squared distance, index),
 /// and those squared distances.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Knn {
@@ -162,7 +190,7 @@ impl<'a> KnnIndex<'a> {
         sort_pairs(out);
         let dk = out[k - 1].0;
         let dk1 = out[k].0;
-        if dk1 <= dk * (1.0 + 1e-9) + 1e-300 {
+        if tie_key(dk1) == tie_key(dk) || dk1 <= dk * (1.0 + 1e-9) + 1e-300 {
             let radius = dk1 * (1.0 + 1e-6) + 1e-300;
             let all = tree.query(q).within::<SquaredEuclidean<f64>>(radius).unsorted().execute();
             out.clear();
@@ -177,7 +205,7 @@ impl<'a> KnnIndex<'a> {
 }
 
 fn sort_pairs(v: &mut [(f64, usize)]) {
-    v.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    v.sort_by(|a, b| tie_key(a.0).total_cmp(&tie_key(b.0)).then(a.1.cmp(&b.1)));
 }
 
 /// `knn(Q, S, k)` of §3 for all queries (parallel over queries; results do not depend on threads).
@@ -448,5 +476,28 @@ mod tests {
         // all-zero weights: identity, no NaN
         let e = kabsch(&src, &reference, &vec![0.0; 100]);
         assert!(e.r.iter().all(|x| x.is_finite()) && (e.r.determinant() - 1.0).abs() < 1e-9);
+    }
+}
+
+#[cfg(test)]
+mod tie_tests {
+    use super::*;
+
+    #[test]
+    fn tie_key_is_monotone_and_merges_rounding_noise() {
+        // the same lattice distance (3DMatch fragment) in two poses
+        for (a, b, c) in [
+            (0.000_179_999_656_680_251_97f64, 0.000_179_999_656_680_250_9, 0.000_179_999_656_680_254_52),
+            (0.000_719_998_626_721_007_9, 0.000_719_998_626_720_992_4, 0.000_719_998_626_721_014_4),
+        ] {
+            assert_eq!(tie_key(a), tie_key(b));
+            assert_eq!(tie_key(a), tie_key(c));
+        }
+        assert!(tie_key(1.0) < tie_key(1.0 + 1e-9));
+        let mut r = crate::weights::SplitMix64::new(1);
+        let mut v: Vec<f64> = (0..10_000).map(|_| r.uniform()).collect();
+        v.sort_by(f64::total_cmp);
+        assert!(v.windows(2).all(|w| tie_key(w[0]) <= tie_key(w[1])));
+        assert_eq!(tie_key(0.0), 0.0);
     }
 }

@@ -37,6 +37,7 @@ pub mod lgr;
 pub mod matching;
 pub mod model;
 pub mod registrar;
+pub mod synthetic;
 pub mod tensor;
 pub mod transformer;
 pub mod weights;
@@ -47,3 +48,5 @@ pub use geometry::{Point, Rigid};
 pub use model::{Model, Timings, Trace};
 pub use registrar::{Correspondence, RegisterOptions, Registrar, Registration};
 pub use weights::{ModelWeights, SplitMix64};
+/// Re-exported so callers can use [`Rigid`] without a version mismatch.
+pub use nalgebra;

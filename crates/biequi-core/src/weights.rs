@@ -289,3 +289,26 @@ pub fn read_any(bytes: &[u8]) -> Result<(BTreeMap<String, AnyTensor>, HashMap<St
     }
     Ok((out, meta.metadata().clone().unwrap_or_default()))
 }
+
+impl ModelWeights {
+    /// The tensors of a seeded random model (what [`ModelWeights::random`] writes), for tests that edit
+    /// weight files.
+    pub fn random_tensors(config: &ModelConfig, seed: u64) -> BTreeMap<String, Tensor> {
+        let store = VarStore::random(seed);
+        crate::model::Model::new(config, store.root()).expect("random store never fails");
+        store.requested()
+    }
+
+    /// Write tensors with exactly the given `__metadata__` (no keys added), for tests of bad files.
+    pub fn serialize_raw(tensors: &BTreeMap<String, Tensor>, meta: HashMap<String, String>) -> Vec<u8> {
+        let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+            .iter()
+            .map(|(k, t)| (k.clone(), t.shape.clone(), t.data.iter().flat_map(|x| x.to_le_bytes()).collect()))
+            .collect();
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
+            .iter()
+            .map(|(k, s, b)| (k.clone(), safetensors::tensor::TensorView::new(Dtype::F32, s.clone(), b).expect("consistent")))
+            .collect();
+        safetensors::serialize(views, Some(meta)).expect("serialise")
+    }
+}

@@ -1,0 +1,149 @@
+//! One table of per-stage timings, peak memory and GEMM efficiency on a ~20k-point-per-cloud pair.
+//!
+//!     cargo run --release -p biequi-core --example bench_table -- [small|tiny|paper] [reps] [threads]
+//!
+//! Uses a seeded random model of the chosen config (weights do not change the work done, except through
+//! the number of fine correspondences). Runs the generated pair, and the shared 3DMatch redkitchen pair
+//! when ../shared/data exists.
+
+use std::time::Instant;
+
+use biequi_core::tensor::matmul_nt;
+use biequi_core::{ModelConfig, ModelWeights, RegisterOptions, Registrar, Timings};
+
+fn peak_rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM")).map(|l| l.split_whitespace().nth(1).unwrap_or("0").parse::<f64>().unwrap_or(0.0)))
+        .unwrap_or(0.0)
+        / 1024.0
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn gflops(m: usize, k: usize, n: usize, secs: f64) -> f64 {
+    2.0 * (m * k * n) as f64 / secs / 1e9
+}
+
+fn time_it(reps: usize, mut f: impl FnMut()) -> f64 {
+    f();
+    let mut t = Vec::new();
+    for _ in 0..reps {
+        let s = Instant::now();
+        f();
+        t.push(s.elapsed().as_secs_f64());
+    }
+    median(t)
+}
+
+fn gemm_report(threads: usize) {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| {
+        let n = 1024;
+        let a = vec![0.5f32; n * n];
+        let b = vec![0.25f32; n * n];
+        let mut c = vec![0.0f32; n * n];
+        let t_faer = time_it(5, || {
+            faer::linalg::matmul::matmul(
+                faer::MatMut::from_row_major_slice_mut(&mut c, n, n),
+                faer::Accum::Replace,
+                faer::MatRef::from_row_major_slice(&a, n, n),
+                faer::MatRef::from_row_major_slice(&b, n, n),
+                1.0f32,
+                faer::Par::rayon(threads),
+            )
+        });
+        let peak = gflops(n, n, n, t_faer);
+        println!("faer f32 GEMM 1024³, Par::rayon({threads}): {peak:.1} GFLOP/s (reference throughput)");
+        // the engine's GEMM shapes: (rows, k) · (k, n)ᵀ through tensor::matmul_nt (fixed row chunks)
+        for &(m, k, nn, what) in &[
+            (65536usize, 8usize, 32usize, "HybridConv edge n·sca_normᵀ (small, level 0)"),
+            (65536, 32, 8, "HybridConv edge gate"),
+            (20000, 64, 64, "geo embedding projection rows × d_g²"),
+            (400, 128, 128, "transformer Linear d×d"),
+            (400, 256, 256, "transformer fc1/fc2 2d"),
+            (4096, 256, 256, "paper-size Linear"),
+        ] {
+            let x = vec![0.5f32; m * k];
+            let w = vec![0.25f32; nn * k];
+            let t = time_it(5, || {
+                std::hint::black_box(matmul_nt(&x, m, k, &w, nn));
+            });
+            let g = gflops(m, k, nn, t);
+            println!("  {what:48} ({m}×{k})·({k}×{nn}): {g:7.1} GFLOP/s = {:5.1} % of faer peak", 100.0 * g / peak);
+        }
+    });
+}
+
+fn row(name: &str, t: &[Timings]) {
+    let f = |g: fn(&Timings) -> f64| median(t.iter().map(g).collect()) * 1e3;
+    println!(
+        "| {name:28} | {:7.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:7.1} |",
+        f(|t| t.prepare),
+        f(|t| t.subsample),
+        f(|t| t.knn),
+        f(|t| t.backbone),
+        f(|t| t.geo_embedding),
+        f(|t| t.transformer),
+        f(|t| t.coarse_matching),
+        f(|t| t.patches),
+        f(|t| t.fine_matching),
+        f(|t| t.lgr),
+        f(|t| t.total)
+    );
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let cfg_name = args.get(1).map(String::as_str).unwrap_or("small");
+    let reps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5);
+    let threads: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(2);
+    let cfg = ModelConfig::by_name(cfg_name).expect("config: small, tiny or paper");
+    let reg = Registrar::new(&ModelWeights::random(&cfg, 1)).expect("random model");
+    let opts = RegisterOptions::default().with_threads(threads);
+    let mut pairs: Vec<(String, Vec<[f64; 3]>, Vec<[f64; 3]>)> = Vec::new();
+    let (x, y) = biequi_core::synthetic::room_pair_radius(90_000, 1, 2.6);
+    pairs.push(("generated room".into(), x, y));
+    let frag = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/3dmatch/fragments/7-scenes-redkitchen");
+    match (biequi_core::io::read_ply(frag.join("cloud_bin_0.ply")), biequi_core::io::read_ply(frag.join("cloud_bin_6.ply"))) {
+        (Ok(a), Ok(b)) => pairs.push(("3DMatch redkitchen 0←6".into(), a, b)),
+        _ => println!("(shared redkitchen pair not found at {}; skipped)", frag.display()),
+    }
+    println!("config {cfg_name}, {threads} thread(s), median of {reps} runs, milliseconds");
+    println!("| pair                         | prepare | subsam |    knn | backbn |    geo | transf | coarse | patch  |   fine |    lgr |   total |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for (name, x, y) in &pairs {
+        let mut ts = Vec::new();
+        let mut info = String::new();
+        for i in 0..=reps {
+            match reg.register_with(x, y, &opts) {
+                Ok(r) => {
+                    if i > 0 {
+                        ts.push(r.timings);
+                    }
+                    info = format!(
+                        "{} / {} points, {} / {} superpoints, {} correspondences",
+                        x.len(),
+                        y.len(),
+                        r.num_superpoints[0],
+                        r.num_superpoints[1],
+                        r.correspondences.len()
+                    );
+                }
+                Err(e) => {
+                    println!("| {name} | failed: {e} |");
+                    break;
+                }
+            }
+        }
+        if !ts.is_empty() {
+            row(name, &ts);
+            println!("  ({info})");
+        }
+    }
+    println!("peak RSS {:.0} MB", peak_rss_mb());
+    gemm_report(threads);
+}

@@ -1,0 +1,76 @@
+//! Thin every fragment of a 3DMatch-layout dataset the way the trainer does (`biequi_ref.data.cap_points`):
+//! radius-subsample at `spacing` (docs/MODEL.md §2 rule, on the centred cloud in visit order), then, while
+//! more than `limit` points remain, subsample the kept points again at a 1.25× larger radius. Writes
+//! `OUT/<scene>/<k>.npy` ((N, 3) float64, kept points in input order), the trainer's fragment cache, so a
+//! run starts without spending minutes of Python per fragment.
+//!
+//! cargo run --release -p biequi-core --example thin_dataset -- DATA OUT SPACING LIMIT
+use std::path::{Path, PathBuf};
+
+use biequi_core::geometry::{centroid, subsample_level, visit_order};
+use biequi_core::io::read_ply;
+use rayon::prelude::*;
+
+fn thin(points: &[[f64; 3]], spacing: f64, limit: usize) -> Vec<[f64; 3]> {
+    let c = centroid(points);
+    let centred: Vec<[f64; 3]> = points.iter().map(|p| [p[0] - c[0], p[1] - c[1], p[2] - c[2]]).collect();
+    let mut kept = subsample_level(&centred, &visit_order(&centred), spacing);
+    let mut radius = spacing;
+    while limit > 0 && kept.len() > limit {
+        radius *= 1.25;
+        kept = subsample_level(&centred, &kept, radius);
+    }
+    kept.sort_unstable();
+    kept.into_iter().map(|i| points[i]).collect()
+}
+
+fn write_npy(path: &Path, points: &[[f64; 3]]) -> std::io::Result<()> {
+    let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({}, 3), }}", points.len());
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
+    bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    bytes.extend_from_slice(header.as_bytes());
+    for p in points {
+        for v in p {
+            bytes.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    std::fs::create_dir_all(path.parent().unwrap())?;
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(tmp, path)
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if args.len() != 5 {
+        eprintln!("usage: thin_dataset DATA OUT SPACING LIMIT");
+        std::process::exit(2);
+    }
+    let (data, out) = (PathBuf::from(&args[1]), PathBuf::from(&args[2]));
+    let spacing: f64 = args[3].parse().expect("SPACING is a number of metres");
+    let limit: usize = args[4].parse().expect("LIMIT is a point count");
+    let mut jobs = Vec::new();
+    for scene in std::fs::read_dir(data.join("fragments")).expect("DATA/fragments") {
+        let scene = scene.unwrap().path();
+        for f in std::fs::read_dir(&scene).unwrap() {
+            let f = f.unwrap().path();
+            let name = f.file_stem().unwrap().to_string_lossy().to_string();
+            if let Some(k) = name.strip_prefix("cloud_bin_") {
+                let target = out.join(scene.file_name().unwrap()).join(format!("{k}.npy"));
+                if !target.exists() {
+                    jobs.push((f.clone(), target));
+                }
+            }
+        }
+    }
+    let t0 = std::time::Instant::now();
+    jobs.par_iter().for_each(|(src, dst)| {
+        let pts = read_ply(src).unwrap_or_else(|e| panic!("{}: {e}", src.display()));
+        write_npy(dst, &thin(&pts, spacing, limit)).unwrap();
+    });
+    eprintln!("thinned {} fragments in {:.1} s", jobs.len(), t0.elapsed().as_secs_f64());
+}

@@ -1,0 +1,85 @@
+//! Shared helpers of the integration tests: a synthetic structured scene, crops, poses, metrics.
+#![allow(dead_code)]
+
+use biequi::{Rigid, SplitMix64};
+use biequi::nalgebra::{Matrix3, Rotation3, Unit, Vector3};
+
+pub use biequi::synthetic::{crop, room, room_pair, room_pair_radius};
+
+/// Apply a rigid transform to a cloud.
+pub fn transform(t: &Rigid, p: &[[f64; 3]]) -> Vec<[f64; 3]> {
+    p.iter().map(|q| t.apply(q)).collect()
+}
+
+/// Rotation about `axis` by `angle` radians.
+pub fn rotation(axis: Vector3<f64>, angle: f64) -> Matrix3<f64> {
+    *Rotation3::from_axis_angle(&Unit::new_normalize(axis), angle).matrix()
+}
+
+/// A uniformly random unit vector.
+pub fn random_axis(r: &mut SplitMix64) -> Vector3<f64> {
+    loop {
+        let v = Vector3::new(r.normal(), r.normal(), r.normal());
+        if v.norm() > 1e-6 {
+            return v.normalize();
+        }
+    }
+}
+
+/// A random rigid motion: uniform rotation, translation uniform in ±`t_range` per axis.
+pub fn random_pose(r: &mut SplitMix64, t_range: f64) -> Rigid {
+    let axis = random_axis(r);
+    let angle = r.uniform() * std::f64::consts::PI * 2.0;
+    let t = Vector3::new(r.uniform() * 2.0 - 1.0, r.uniform() * 2.0 - 1.0, r.uniform() * 2.0 - 1.0) * t_range;
+    Rigid { r: rotation(axis, angle), t }
+}
+
+/// The seed paper's 27 rotations: 9 seeded uniform axes × 3 seeded uniform angles each.
+pub fn protocol_rotations(seed: u64) -> Vec<Matrix3<f64>> {
+    let mut r = SplitMix64::new(seed);
+    let mut out = Vec::new();
+    for _ in 0..9 {
+        let axis = random_axis(&mut r);
+        for _ in 0..3 {
+            out.push(rotation(axis, r.uniform() * std::f64::consts::PI * 2.0));
+        }
+    }
+    out
+}
+
+/// (rotation deviation in radians, translation deviation) between two transforms.
+pub fn deviation(a: &Rigid, b: &Rigid) -> (f64, f64) {
+    // ‖R_a − R_b‖_F / √2 equals 2·sin(θ/2) ≈ θ, precise for tiny angles (unlike acos of the trace).
+    let dr = (a.r - b.r).norm() / 2f64.sqrt();
+    ((2.0 * (dr / 2.0).min(1.0).asin()), (a.t - b.t).norm())
+}
+
+/// The real 3DMatch pairs of ../shared/data (name, reference, source, ground-truth T_ref_src), if present.
+pub fn shared_3dmatch_pairs() -> Vec<(String, Vec<[f64; 3]>, Vec<[f64; 3]>, [[f64; 4]; 4])> {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/3dmatch");
+    let tsv = root.join("pairs.tsv");
+    let Ok(text) = std::fs::read_to_string(&tsv) else {
+        eprintln!("SKIP real data: {} not found", tsv.display());
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split('\t').collect();
+        if f.len() < 5 {
+            continue;
+        }
+        let t: Vec<f64> = f[4].split_whitespace().filter_map(|x| x.parse().ok()).collect();
+        if t.len() != 16 {
+            continue;
+        }
+        let mut m = [[0.0; 4]; 4];
+        for i in 0..16 {
+            m[i / 4][i % 4] = t[i];
+        }
+        match (biequi::io::read_ply(root.join(f[3])), biequi::io::read_ply(root.join(f[2]))) {
+            (Ok(r), Ok(s)) => out.push((f[0].to_string(), r, s, m)),
+            (e1, e2) => eprintln!("SKIP pair {}: {:?} {:?}", f[0], e1.err(), e2.err()),
+        }
+    }
+    out
+}
