@@ -1,1 +1,127 @@
-fn main() {}
+//! `biequi`: global point-cloud registration with BiEquiFormer. Run `biequi --help`.
+//!
+//! Exit codes: 0 success, 2 a usage or input error (a one-line message naming the file and the
+//! problem), 1 anything else (e.g. a registration that found no correspondences).
+
+mod eval;
+mod metrics;
+mod model;
+mod register;
+mod synth;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+
+/// Global point-cloud registration with a bi-equivariant transformer (BiEquiFormer), on the CPU.
+#[derive(Parser, Debug)]
+#[command(name = "biequi", version, after_help = "\
+Exit codes: 0 success, 2 usage or input error, 1 otherwise.
+Point cloud files: .ply (ascii, binary little/big endian), .pcd (ascii, binary), .xyz/.txt/.csv, .npy (N×3).")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Register SRC onto REF and print T_ref_src (x_ref = R·x_src + t).
+    Register(register::RegisterArgs),
+    /// Evaluate on a 3DMatch-layout dataset (registration recall with gt.log/gt.info).
+    Eval(eval::EvalArgs),
+    /// Generate a synthetic 3DMatch-layout dataset (biequi-synth).
+    Synth(synth::SynthArgs),
+    /// Describe a weight file: format version, architecture, config, parameter count.
+    Info(model::InfoArgs),
+    /// Print the default options (TOML-like, with units; --json for JSON).
+    Config(model::ConfigArgs),
+}
+
+/// Options shared by every command that runs the model.
+#[derive(Args, Debug, Clone)]
+pub struct ModelArgs {
+    /// Weight file (.safetensors). Default: the model embedded at build time.
+    #[arg(long, value_name = "FILE")]
+    pub weights: Option<PathBuf>,
+    /// Voxel size of the input data, in its units (default: the model's, 0.025 m for 3DMatch-like
+    /// indoor scans). Every length parameter scales with it: e.g. 0.00125 for the Stanford bunny,
+    /// 0.3 for outdoor LiDAR.
+    #[arg(long, value_name = "M")]
+    pub voxel_size: Option<f64>,
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long, value_name = "N")]
+    pub threads: Option<usize>,
+}
+
+/// A usage or input error (exit code 2) that is not already one of the library error types.
+#[derive(Debug)]
+pub struct InputError(pub String);
+
+impl std::fmt::Display for InputError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for InputError {}
+
+/// Shorthand: an [`InputError`] as an `anyhow::Error`.
+pub fn input_error(msg: impl Into<String>) -> anyhow::Error {
+    InputError(msg.into()).into()
+}
+
+/// Exit code of an error: 2 for usage/input errors, 1 otherwise.
+fn exit_code(e: &anyhow::Error) -> u8 {
+    use biequi_core::Error as E;
+    for cause in e.chain() {
+        if cause.is::<InputError>() || cause.is::<biequi_io::IoError>() || cause.is::<biequi_core::WeightsError>() {
+            return 2;
+        }
+        if let Some(c) = cause.downcast_ref::<E>() {
+            return match c {
+                E::EmptyCloud { .. }
+                | E::NonFinite { .. }
+                | E::Degenerate { .. }
+                | E::TooFewPoints { .. }
+                | E::InvalidOptions(_)
+                | E::Weights(_)
+                | E::Io(_)
+                | E::Format(_) => 2,
+                _ => 1,
+            };
+        }
+    }
+    1
+}
+
+/// Build the global rayon pool when `--threads` is given.
+pub fn init_threads(threads: Option<usize>) -> anyhow::Result<()> {
+    if let Some(n) = threads {
+        if n == 0 {
+            return Err(input_error("--threads must be at least 1"));
+        }
+        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().map_err(|e| anyhow::anyhow!("thread pool: {e}"))?;
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse(); // usage errors: clap prints them and exits with 2
+    let result = match cli.command {
+        Command::Register(a) => register::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::Synth(a) => synth::run(a),
+        Command::Info(a) => model::info(a),
+        Command::Config(a) => model::config(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // One line: the context chain joined by ": ", no backtrace.
+            let msg = format!("{e:#}").replace('\n', " ");
+            eprintln!("biequi: error: {msg}");
+            ExitCode::from(exit_code(&e))
+        }
+    }
+}

@@ -13,7 +13,7 @@ fn dict_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
     let end = if rest.starts_with('(') {
         rest.find(')')? + 1
     } else if rest.starts_with('\'') || rest.starts_with('"') {
-        rest[1..].find(|c| c == '\'' || c == '"')? + 2
+        rest[1..].find(['\'', '"'])? + 2
     } else {
         rest.find([',', '}']).unwrap_or(rest.len())
     };

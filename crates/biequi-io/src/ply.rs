@@ -234,7 +234,7 @@ fn read_binary(body: &[u8], elements: &[Element], vi: usize, xyz: [usize; 3], bi
         let offs: Vec<usize> = types.iter().scan(0, |a, t| { let o = *a; *a += t.size(); Some(o) }).collect();
         let stride: usize = types.iter().map(|t| t.size()).sum();
         let data = &body[pos.min(body.len())..];
-        let complete = if stride == 0 { v.count } else { data.len() / stride };
+        let complete = data.len().checked_div(stride).unwrap_or(v.count);
         if complete < v.count {
             return Err(truncated(complete));
         }

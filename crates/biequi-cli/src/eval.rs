@@ -1,0 +1,453 @@
+//! `biequi eval DIR`: registration recall on a 3DMatch-layout dataset.
+//!
+//! Protocol (official 3DMatch): only pairs with `j − i > 1` count; ΔT = T_gt⁻¹·T_est; success when
+//! `eᵀΣe/Σ₀₀ < 0.2²` with Σ from `gt.info` (see [`metrics::transform_error`]); RRE and RTE are averaged
+//! over successful pairs; every figure is averaged per scene first, then over scenes.
+//!
+//! `--poses 54` (the BiEquiFormer robustness protocol): 27 rotations — 9 axes spread evenly over the
+//! sphere (a Fibonacci lattice) × 3 angles (90°, 180°, 270°) — applied about the origin to the source
+//! alone (poses 1–27) and to the reference alone (poses 28–54). Each estimate is mapped back to the
+//! original frames (T = R_ref⁻¹·T'·R_src) and scored with the original `gt.info`, so every pose is judged
+//! by the same yardstick. Mean RR averages success over the 54 poses; Robust RR counts a pair only if it
+//! succeeds in all 54 (the minimum over poses); likewise Mean IR and Robust IR. The canonical pose 0
+//! (no rotation) is always run and gives RR.
+
+use std::collections::HashMap;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::metrics::{self, T4};
+use crate::{input_error, ModelArgs};
+
+/// Thresholds of the benchmark at the model's scale (3DMatch, metres).
+#[derive(Debug, Clone, Copy)]
+pub struct Thresholds {
+    /// Success when the RMSE-style error is below this (m).
+    pub rmse: f64,
+    /// Inlier-ratio radius (m).
+    pub inlier_radius: f64,
+}
+
+impl Default for Thresholds {
+    fn default() -> Self {
+        Self { rmse: 0.2, inlier_radius: 0.1 }
+    }
+}
+
+fn parse_poses(s: &str) -> Result<usize, String> {
+    match s {
+        "1" => Ok(1),
+        "54" => Ok(54),
+        _ => Err(format!("{s}: 1 (canonical only) or 54 (the rotation-robustness protocol)")),
+    }
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Dataset root: DIR/fragments/<scene>/cloud_bin_<k>.ply and DIR/benchmarks/<BENCHMARK>/<scene>/{gt.log,gt.info}.
+    #[arg(value_name = "DIR")]
+    dir: PathBuf,
+    /// Which pair list to score.
+    #[arg(long, default_value = "3DMatch", value_parser = ["3DMatch", "3DLoMatch"])]
+    benchmark: String,
+    /// 1: the canonical pairs; 54: also 27 rotations of the source alone and 27 of the reference alone.
+    #[arg(long, default_value = "1", value_parser = parse_poses, value_name = "1|54")]
+    poses: usize,
+    /// Write one row per (pair, pose) to this CSV file.
+    #[arg(long, value_name = "OUT")]
+    csv: Option<PathBuf>,
+    /// Only these scenes (repeatable).
+    #[arg(long, value_name = "NAME")]
+    scene: Vec<String>,
+    /// Stop after this many pairs (for quick checks).
+    #[arg(long, value_name = "N")]
+    limit: Option<usize>,
+    /// Success threshold on the RMSE-style error, input units (default 0.2 m, scaled with --voxel-size).
+    #[arg(long, value_name = "M")]
+    rmse_threshold: Option<f64>,
+    /// Inlier-ratio radius, input units (default 0.1 m, scaled with --voxel-size).
+    #[arg(long, value_name = "M")]
+    inlier_radius: Option<f64>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    model: ModelArgs,
+}
+
+/// One input configuration of a pair.
+#[derive(Debug, Clone)]
+pub struct Pose {
+    pub id: usize,
+    /// "none", "source" or "reference".
+    pub rotated: &'static str,
+    pub axis: [f64; 3],
+    pub angle_deg: f64,
+    pub r: T4,
+}
+
+/// `n` evenly spread unit vectors (Fibonacci lattice).
+fn fibonacci_axes(n: usize) -> Vec<[f64; 3]> {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    (0..n)
+        .map(|k| {
+            let z = 1.0 - 2.0 * (k as f64 + 0.5) / n as f64;
+            let r = (1.0 - z * z).sqrt();
+            let phi = golden * k as f64;
+            [r * phi.cos(), r * phi.sin(), z]
+        })
+        .collect()
+}
+
+/// Pose 0 (canonical) and, for `n = 54`, the 54 rotated configurations.
+pub fn poses(n: usize) -> Vec<Pose> {
+    let id = metrics::rotation([0.0, 0.0, 1.0], 0.0);
+    let mut out = vec![Pose { id: 0, rotated: "none", axis: [0.0, 0.0, 1.0], angle_deg: 0.0, r: id }];
+    if n == 54 {
+        for rotated in ["source", "reference"] {
+            for axis in fibonacci_axes(9) {
+                for angle_deg in [90.0, 180.0, 270.0] {
+                    let r = metrics::rotation(axis, f64::to_radians(angle_deg));
+                    out.push(Pose { id: out.len(), rotated, axis, angle_deg, r });
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The outcome of one (pair, pose).
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    pub success: bool,
+    pub error: f64,
+    pub rre_deg: f64,
+    pub rte: f64,
+    pub inlier_ratio: f64,
+    pub num_correspondences: usize,
+    pub seconds: f64,
+    pub status: String,
+}
+
+/// Per-scene (or overall) figures, as fractions and units of the input.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct Summary {
+    pub scene: String,
+    pub pairs: usize,
+    pub rr: f64,
+    pub rre_deg: Option<f64>,
+    pub rte: Option<f64>,
+    pub inlier_ratio: f64,
+    pub mean_rr: Option<f64>,
+    pub robust_rr: Option<f64>,
+    pub mean_ir: Option<f64>,
+    pub robust_ir: Option<f64>,
+    pub seconds_per_registration: f64,
+}
+
+fn mean(v: impl IntoIterator<Item = f64>) -> Option<f64> {
+    let (s, n) = v.into_iter().fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    (n > 0).then(|| s / n as f64)
+}
+
+/// Summarise one scene: `outcomes[pair][pose]`, pose 0 canonical.
+pub fn summarise(scene: &str, outcomes: &[Vec<Outcome>]) -> Summary {
+    let canon: Vec<&Outcome> = outcomes.iter().map(|o| &o[0]).collect();
+    let ok: Vec<&&Outcome> = canon.iter().filter(|o| o.success).collect();
+    let rotated = outcomes.first().is_some_and(|o| o.len() > 1);
+    let over = |f: &dyn Fn(&[Outcome]) -> f64| if rotated { mean(outcomes.iter().map(|o| f(&o[1..]))) } else { None };
+    Summary {
+        scene: scene.to_string(),
+        pairs: outcomes.len(),
+        rr: mean(canon.iter().map(|o| o.success as u8 as f64)).unwrap_or(0.0),
+        rre_deg: mean(ok.iter().map(|o| o.rre_deg)),
+        rte: mean(ok.iter().map(|o| o.rte)),
+        inlier_ratio: mean(canon.iter().map(|o| o.inlier_ratio)).unwrap_or(0.0),
+        mean_rr: over(&|p| mean(p.iter().map(|o| o.success as u8 as f64)).unwrap_or(0.0)),
+        robust_rr: over(&|p| p.iter().all(|o| o.success) as u8 as f64),
+        mean_ir: over(&|p| mean(p.iter().map(|o| o.inlier_ratio)).unwrap_or(0.0)),
+        robust_ir: over(&|p| p.iter().map(|o| o.inlier_ratio).fold(f64::INFINITY, f64::min)),
+        seconds_per_registration: mean(outcomes.iter().flatten().map(|o| o.seconds)).unwrap_or(0.0),
+    }
+}
+
+/// The mean over scenes (the official averaging).
+pub fn overall(scenes: &[Summary]) -> Summary {
+    let m = |f: &dyn Fn(&Summary) -> Option<f64>| mean(scenes.iter().filter_map(f));
+    Summary {
+        scene: "overall (mean over scenes)".into(),
+        pairs: scenes.iter().map(|s| s.pairs).sum(),
+        rr: m(&|s| Some(s.rr)).unwrap_or(0.0),
+        rre_deg: m(&|s| s.rre_deg),
+        rte: m(&|s| s.rte),
+        inlier_ratio: m(&|s| Some(s.inlier_ratio)).unwrap_or(0.0),
+        mean_rr: m(&|s| s.mean_rr),
+        robust_rr: m(&|s| s.robust_rr),
+        mean_ir: m(&|s| s.mean_ir),
+        robust_ir: m(&|s| s.robust_ir),
+        seconds_per_registration: m(&|s| Some(s.seconds_per_registration)).unwrap_or(0.0),
+    }
+}
+
+struct Pair {
+    i: usize,
+    j: usize,
+    gt: T4,
+    info: [[f64; 6]; 6],
+}
+
+/// The scored pairs of one scene (j − i > 1, with a gt.info record).
+fn scene_pairs(bench_dir: &Path) -> anyhow::Result<Vec<Pair>> {
+    let log = biequi_io::benchmark::read_gt_log(bench_dir.join("gt.log"))?;
+    let info = biequi_io::benchmark::read_gt_info(bench_dir.join("gt.info"))?;
+    let info: HashMap<(usize, usize), [[f64; 6]; 6]> = info.into_iter().map(|r| ((r.i, r.j), r.m)).collect();
+    let mut out = Vec::new();
+    for r in log.into_iter().filter(|r| r.j > r.i + 1) {
+        let m = *info.get(&(r.i, r.j)).ok_or_else(|| {
+            input_error(format!("{}: no record for pair {} {}", bench_dir.join("gt.info").display(), r.i, r.j))
+        })?;
+        out.push(Pair { i: r.i, j: r.j, gt: r.m, info: m });
+    }
+    Ok(out)
+}
+
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\"").replace('\n', " "))
+    } else {
+        s.to_string()
+    }
+}
+
+fn fmt_pct(v: Option<f64>) -> String {
+    v.map_or("-".into(), |x| format!("{:.1}", 100.0 * x))
+}
+
+fn fmt_num(v: Option<f64>, d: usize) -> String {
+    v.map_or("-".into(), |x| format!("{x:.d$}"))
+}
+
+pub fn run(a: EvalArgs) -> anyhow::Result<()> {
+    crate::init_threads(a.model.threads)?;
+    let bench_root = a.dir.join("benchmarks").join(&a.benchmark);
+    let frag_root = a.dir.join("fragments");
+    let mut scenes: Vec<String> = std::fs::read_dir(&bench_root)
+        .map_err(|e| input_error(format!("{}: {e} (expected DIR/benchmarks/{}/<scene>/gt.log)", bench_root.display(), a.benchmark)))?
+        .filter_map(|e| e.ok())
+        .filter(|e| e.path().join("gt.log").is_file())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    scenes.sort();
+    if !a.scene.is_empty() {
+        for s in &a.scene {
+            if !scenes.contains(s) {
+                return Err(input_error(format!("{}: no scene {s}", bench_root.display())));
+            }
+        }
+        scenes.retain(|s| a.scene.contains(s));
+    }
+    if scenes.is_empty() {
+        return Err(input_error(format!("{}: no scene with a gt.log", bench_root.display())));
+    }
+    let (reg, label) = crate::model::load(a.model.weights.as_deref())?;
+    let model_voxel = reg.config().voxel_size;
+    let scale = a.model.voxel_size.unwrap_or(model_voxel) / model_voxel;
+    let d = Thresholds::default();
+    let rmse = a.rmse_threshold.unwrap_or(d.rmse * scale);
+    let radius = a.inlier_radius.unwrap_or(d.inlier_radius * scale);
+    let opts = crate::register::options(&a.model);
+    let poses = poses(a.poses);
+
+    let mut per_scene: Vec<(String, Vec<Pair>)> = Vec::new();
+    let mut total = 0;
+    for s in &scenes {
+        let mut p = scene_pairs(&bench_root.join(s))?;
+        if let Some(l) = a.limit {
+            p.truncate(l.saturating_sub(total));
+        }
+        total += p.len();
+        per_scene.push((s.clone(), p));
+    }
+    let mut csv = match &a.csv {
+        Some(f) => {
+            let mut w = std::io::BufWriter::new(std::fs::File::create(f).map_err(|e| input_error(format!("{}: {e}", f.display())))?);
+            writeln!(w, "benchmark,scene,i,j,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,seconds,status")?;
+            Some(w)
+        }
+        None => None,
+    };
+    let pb = ProgressBar::new((total * poses.len()) as u64);
+    pb.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} registrations {msg} [{elapsed_precise} < {eta}]").unwrap());
+    let mut summaries = Vec::new();
+    for (scene, pairs) in &per_scene {
+        if pairs.is_empty() {
+            continue;
+        }
+        let mut cache: HashMap<usize, Vec<[f64; 3]>> = HashMap::new();
+        let mut outcomes: Vec<Vec<Outcome>> = Vec::new();
+        for pair in pairs {
+            for k in [pair.i, pair.j] {
+                if let std::collections::hash_map::Entry::Vacant(e) = cache.entry(k) {
+                    let f = frag_root.join(scene).join(format!("cloud_bin_{k}.ply"));
+                    e.insert(crate::register::read_cloud(&f, true)?);
+                }
+            }
+            let (x, y) = (&cache[&pair.i], &cache[&pair.j]);
+            let mut row = Vec::with_capacity(poses.len());
+            for pose in &poses {
+                pb.set_message(format!("{scene} {}-{} pose {}", pair.i, pair.j, pose.id));
+                let (rx, ry) = match pose.rotated {
+                    "source" => (metrics::rotation([0.0, 0.0, 1.0], 0.0), pose.r),
+                    "reference" => (pose.r, metrics::rotation([0.0, 0.0, 1.0], 0.0)),
+                    _ => (pose.r, pose.r),
+                };
+                let xs: Vec<[f64; 3]> = x.iter().map(|p| metrics::apply(&rx, p)).collect();
+                let ys: Vec<[f64; 3]> = y.iter().map(|p| metrics::apply(&ry, p)).collect();
+                let o = match reg.register_with(&xs, &ys, &opts) {
+                    Ok(r) => {
+                        // Back to the original frames: x = Rx⁻¹ x', y' = Ry y  ⇒  T = Rx⁻¹ · T' · Ry.
+                        let est = metrics::mul(&metrics::inv(&rx), &metrics::mul(&r.t_ref_src, &ry));
+                        let error = metrics::transform_error(&pair.gt, &est, &pair.info);
+                        let ir = metrics::inlier_ratio(&pair.gt, r.correspondences.iter().map(|c| (x[c.ref_index], y[c.src_index])), radius);
+                        Outcome {
+                            success: error < rmse * rmse,
+                            error,
+                            rre_deg: metrics::rre_deg(&pair.gt, &est),
+                            rte: metrics::rte(&pair.gt, &est),
+                            inlier_ratio: ir,
+                            num_correspondences: r.correspondences.len(),
+                            seconds: r.timings.total,
+                            status: "ok".into(),
+                        }
+                    }
+                    Err(e @ biequi_core::Error::NoCorrespondences { .. }) => Outcome {
+                        success: false,
+                        error: f64::INFINITY,
+                        rre_deg: f64::NAN,
+                        rte: f64::NAN,
+                        inlier_ratio: 0.0,
+                        num_correspondences: 0,
+                        seconds: 0.0,
+                        status: e.to_string(),
+                    },
+                    Err(e) => return Err(e).with_context(|| format!("{scene}: pair {} {}, pose {}", pair.i, pair.j, pose.id)),
+                };
+                if let Some(w) = csv.as_mut() {
+                    writeln!(
+                        w,
+                        "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{:.4},{}",
+                        a.benchmark, csv_field(scene), pair.i, pair.j, pose.id, pose.rotated, pose.axis[0], pose.axis[1], pose.axis[2],
+                        pose.angle_deg, o.success as u8, o.error, o.rre_deg, o.rte, o.inlier_ratio, o.num_correspondences, o.seconds,
+                        csv_field(&o.status)
+                    )?;
+                }
+                row.push(o);
+                pb.inc(1);
+            }
+            outcomes.push(row);
+        }
+        summaries.push(summarise(scene, &outcomes));
+    }
+    pb.finish_and_clear();
+    if let Some(mut w) = csv {
+        w.flush()?;
+    }
+    let all = overall(&summaries);
+    if a.json {
+        let j = serde_json::json!({
+            "benchmark": a.benchmark, "weights": label, "poses": a.poses, "rmse_threshold": rmse,
+            "inlier_radius": radius, "scenes": summaries, "overall": all,
+        });
+        println!("{}", serde_json::to_string_pretty(&j)?);
+        return Ok(());
+    }
+    println!("{} on {} ({label}); success: eᵀΣe/Σ₀₀ < {rmse}²; IR radius {radius}", a.benchmark, a.dir.display());
+    let rot = a.poses > 1;
+    let mut head = format!("{:<28} {:>6} {:>7} {:>8} {:>8} {:>7}", "scene", "pairs", "RR %", "RRE °", "RTE", "IR %");
+    if rot {
+        head += &format!(" {:>9} {:>11} {:>9} {:>11}", "MeanRR %", "RobustRR %", "MeanIR %", "RobustIR %");
+    }
+    head += &format!(" {:>8}", "s/reg");
+    println!("{head}");
+    for s in summaries.iter().chain(std::iter::once(&all)) {
+        let mut line = format!(
+            "{:<28} {:>6} {:>7} {:>8} {:>8} {:>7}",
+            s.scene,
+            s.pairs,
+            fmt_pct(Some(s.rr)),
+            fmt_num(s.rre_deg, 2),
+            fmt_num(s.rte, 3),
+            fmt_pct(Some(s.inlier_ratio))
+        );
+        if rot {
+            line += &format!(" {:>9} {:>11} {:>9} {:>11}", fmt_pct(s.mean_rr), fmt_pct(s.robust_rr), fmt_pct(s.mean_ir), fmt_pct(s.robust_ir));
+        }
+        line += &format!(" {:>8.3}", s.seconds_per_registration);
+        println!("{line}");
+    }
+    if let Some(f) = &a.csv {
+        println!("wrote {}", f.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn o(success: bool, ir: f64) -> Outcome {
+        Outcome { success, error: 0.0, rre_deg: 1.0, rte: 0.1, inlier_ratio: ir, num_correspondences: 10, seconds: 1.0, status: "ok".into() }
+    }
+
+    #[test]
+    fn pose_set() {
+        let p = poses(54);
+        assert_eq!(p.len(), 55);
+        assert_eq!(p.iter().filter(|p| p.rotated == "source").count(), 27);
+        assert_eq!(p.iter().filter(|p| p.rotated == "reference").count(), 27);
+        let axes = fibonacci_axes(9);
+        assert!(axes.iter().all(|a| ((a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt() - 1.0).abs() < 1e-12));
+        // 27 distinct rotations
+        for a in 1..28 {
+            for b in a + 1..28 {
+                let d: f64 = (0..3).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| (p[a].r[r][c] - p[b].r[r][c]).abs()).sum();
+                assert!(d > 1e-3, "poses {a} and {b} coincide");
+            }
+        }
+        assert_eq!(poses(1).len(), 1);
+    }
+
+    #[test]
+    fn mean_and_robust_recall() {
+        // pair 0: canonical ok, all rotated ok; pair 1: canonical ok, one rotated pose fails.
+        let p0 = vec![o(true, 0.5), o(true, 0.4), o(true, 0.6)];
+        let p1 = vec![o(true, 0.3), o(false, 0.0), o(true, 0.2)];
+        let s = summarise("s", &[p0, p1]);
+        assert_eq!(s.rr, 1.0);
+        assert_eq!(s.mean_rr, Some(0.75));
+        assert_eq!(s.robust_rr, Some(0.5));
+        assert!((s.mean_ir.unwrap() - 0.3).abs() < 1e-12);
+        assert!((s.robust_ir.unwrap() - 0.2).abs() < 1e-12);
+        assert!((s.inlier_ratio - 0.4).abs() < 1e-12);
+        let t = summarise("t", &[vec![o(false, 0.0)]]);
+        assert_eq!((t.rr, t.rre_deg, t.mean_rr), (0.0, None, None));
+        let all = overall(&[s, t]);
+        assert_eq!((all.rr, all.rre_deg, all.pairs), (0.5, Some(1.0), 3));
+    }
+
+    #[test]
+    fn rotated_estimate_maps_back() {
+        // A perfect estimate on rotated inputs maps back to the ground truth.
+        let gt = metrics::mul(&metrics::rotation([1.0, 2.0, 0.5], 0.8), &[[1.0, 0.0, 0.0, 0.3], [0.0, 1.0, 0.0, -0.2], [0.0, 0.0, 1.0, 1.5], [0.0, 0.0, 0.0, 1.0]]);
+        let (rx, ry) = (metrics::rotation([0.0, 1.0, 1.0], 2.0), metrics::rotation([1.0, 0.0, 0.0], 3.0));
+        let est_rot = metrics::mul(&rx, &metrics::mul(&gt, &metrics::inv(&ry)));
+        let back = metrics::mul(&metrics::inv(&rx), &metrics::mul(&est_rot, &ry));
+        let mut info = [[0.0; 6]; 6];
+        (0..6).for_each(|k| info[k][k] = 1000.0);
+        assert!(metrics::transform_error(&gt, &back, &info) < 1e-20);
+    }
+}

@@ -1,0 +1,175 @@
+//! Registration error measures: the official 3DMatch success test, RRE, RTE, inlier ratio.
+
+use nalgebra::{Matrix3, Matrix4, Matrix6, Rotation3, UnitQuaternion, Vector3, Vector6};
+
+/// A row-major 4×4 homogeneous transform.
+pub type T4 = [[f64; 4]; 4];
+
+pub fn to_m4(t: &T4) -> Matrix4<f64> {
+    Matrix4::from_fn(|r, c| t[r][c])
+}
+
+pub fn from_m4(m: &Matrix4<f64>) -> T4 {
+    let mut t = [[0.0; 4]; 4];
+    for (r, row) in t.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = m[(r, c)];
+        }
+    }
+    t
+}
+
+/// The nearest rotation (SVD projection onto SO(3)); gt.log rotations are off by up to 5e-4.
+pub fn project_so3(r: &Matrix3<f64>) -> Matrix3<f64> {
+    let svd = r.svd(true, true);
+    let (u, vt) = (svd.u.unwrap(), svd.v_t.unwrap());
+    let d = (u * vt).determinant().signum();
+    u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt
+}
+
+/// Rigid inverse of a homogeneous transform whose rotation block is projected onto SO(3).
+pub fn rigid(t: &T4) -> Matrix4<f64> {
+    let m = to_m4(t);
+    let r = project_so3(&m.fixed_view::<3, 3>(0, 0).into_owned());
+    let mut out = Matrix4::identity();
+    out.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    out.fixed_view_mut::<3, 1>(0, 3).copy_from(&m.fixed_view::<3, 1>(0, 3));
+    out
+}
+
+pub fn rigid_inverse(m: &Matrix4<f64>) -> Matrix4<f64> {
+    let r = m.fixed_view::<3, 3>(0, 0).transpose();
+    let t = -(r * m.fixed_view::<3, 1>(0, 3));
+    let mut out = Matrix4::identity();
+    out.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    out.fixed_view_mut::<3, 1>(0, 3).copy_from(&t);
+    out
+}
+
+/// The official 3DMatch error `eᵀ Σ e / Σ₀₀` with `e = [Δt; q_xyz(ΔR)]`, ΔT = T_gt⁻¹·T_est, q the unit
+/// quaternion of the active rotation ΔR with w ≥ 0. (The official MATLAB code writes `−q_xyz` of
+/// `dcm2quat(ΔR)`; `dcm2quat` reads ΔR as a direction cosine matrix, i.e. returns the conjugate, so the
+/// two agree.) Success when the error is below `0.2²` (m², 3DMatch scale).
+pub fn transform_error(t_gt: &T4, t_est: &T4, info: &[[f64; 6]; 6]) -> f64 {
+    let d = rigid_inverse(&rigid(t_gt)) * rigid(t_est);
+    let r = Rotation3::from_matrix_unchecked(d.fixed_view::<3, 3>(0, 0).into_owned());
+    let mut q = *UnitQuaternion::from_rotation_matrix(&r).quaternion();
+    if q.w < 0.0 {
+        q = -q;
+    }
+    let e = Vector6::new(d[(0, 3)], d[(1, 3)], d[(2, 3)], q.i, q.j, q.k);
+    let s = Matrix6::from_fn(|r, c| info[r][c]);
+    (e.transpose() * s * e)[(0, 0)] / info[0][0]
+}
+
+/// Relative rotation error in degrees: arccos((tr(R_estᵀ R_gt) − 1) / 2).
+pub fn rre_deg(t_gt: &T4, t_est: &T4) -> f64 {
+    let (g, e) = (rigid(t_gt), rigid(t_est));
+    let r = e.fixed_view::<3, 3>(0, 0).transpose() * g.fixed_view::<3, 3>(0, 0);
+    ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// Relative translation error ‖t_gt − t_est‖.
+pub fn rte(t_gt: &T4, t_est: &T4) -> f64 {
+    ((0..3).map(|k| (t_gt[k][3] - t_est[k][3]).powi(2)).sum::<f64>()).sqrt()
+}
+
+/// Apply a homogeneous transform to a point.
+pub fn apply(t: &T4, p: &[f64; 3]) -> [f64; 3] {
+    let mut o = [0.0; 3];
+    for (k, v) in o.iter_mut().enumerate() {
+        *v = t[k][0] * p[0] + t[k][1] * p[1] + t[k][2] * p[2] + t[k][3];
+    }
+    o
+}
+
+/// Fraction of `(ref, src)` pairs with ‖ref − T_gt·src‖ < radius (0 for no pairs).
+pub fn inlier_ratio(t_gt: &T4, pairs: impl Iterator<Item = ([f64; 3], [f64; 3])>, radius: f64) -> f64 {
+    let (mut n, mut k) = (0usize, 0usize);
+    for (x, y) in pairs {
+        let z = apply(t_gt, &y);
+        n += 1;
+        if (0..3).map(|i| (x[i] - z[i]).powi(2)).sum::<f64>() < radius * radius {
+            k += 1;
+        }
+    }
+    if n == 0 {
+        0.0
+    } else {
+        k as f64 / n as f64
+    }
+}
+
+/// Rotation by `angle` radians about a unit `axis`, as a homogeneous transform.
+pub fn rotation(axis: [f64; 3], angle: f64) -> T4 {
+    let r = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(Vector3::from(axis)), angle);
+    let mut m = Matrix4::identity();
+    m.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());
+    from_m4(&m)
+}
+
+pub fn mul(a: &T4, b: &T4) -> T4 {
+    from_m4(&(to_m4(a) * to_m4(b)))
+}
+
+pub fn inv(a: &T4) -> T4 {
+    from_m4(&rigid_inverse(&to_m4(a)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(n: f64) -> [[f64; 6]; 6] {
+        let mut m = [[0.0; 6]; 6];
+        for (k, row) in m.iter_mut().enumerate() {
+            row[k] = n;
+        }
+        m
+    }
+
+    #[test]
+    fn error_of_pure_translation_and_rotation() {
+        let gt = mul(&rotation([0.3, -1.0, 0.2], 1.1), &[[1.0, 0.0, 0.0, 0.5], [0.0, 1.0, 0.0, -2.0], [0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.0, 1.0]]);
+        assert!(transform_error(&gt, &gt, &info(5000.0)) < 1e-20);
+        // est = gt · (shift by 0.1 m along x): ΔT = that shift, error = 0.01 with Σ ∝ I.
+        let shift = [[1.0, 0.0, 0.0, 0.1], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+        let est = mul(&gt, &shift);
+        assert!((transform_error(&gt, &est, &info(5000.0)) - 0.01).abs() < 1e-12);
+        assert!((rte(&gt, &est) - 0.1).abs() < 1e-12);
+        // ΔR = 10° about z: q_xyz = (0, 0, sin 5°).
+        let est = mul(&gt, &rotation([0.0, 0.0, 1.0], 10f64.to_radians()));
+        let want = 5f64.to_radians().sin().powi(2);
+        assert!((transform_error(&gt, &est, &info(1.0)) - want).abs() < 1e-12);
+        assert!((rre_deg(&gt, &est) - 10.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn quaternion_sign_convention_matters_with_cross_terms() {
+        // Σ with a translation–rotation cross term: the sign of q_xyz enters. Rotation +θ about z and a
+        // translation +a along z give e = (0, 0, a, 0, 0, sin(θ/2)) and error = a² + s² + 2·c·a·s.
+        let mut s = info(1.0);
+        s[2][5] = 0.5;
+        s[5][2] = 0.5;
+        let gt = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+        let mut est = rotation([0.0, 0.0, 1.0], 0.2);
+        est[2][3] = 0.1;
+        let q = 0.1f64.sin();
+        let want = 0.01 + q * q + 2.0 * 0.5 * 0.1 * q;
+        assert!((transform_error(&gt, &est, &s) - want).abs() < 1e-12);
+    }
+
+    #[test]
+    fn projection_and_inlier_ratio() {
+        let mut r = rotation([1.0, 1.0, 0.0], 0.7);
+        r[0][0] += 4e-4;
+        let p = project_so3(&to_m4(&r).fixed_view::<3, 3>(0, 0).into_owned());
+        assert!((p * p.transpose() - Matrix3::identity()).norm() < 1e-12);
+        let id = inv(&inv(&rotation([0.0, 1.0, 0.0], 0.3)));
+        let pairs = vec![([0.0, 0.0, 0.0], [0.0, 0.0, 0.0]), ([1.0, 0.0, 0.0], [0.0, 0.0, 0.0])];
+        let t = inv(&id);
+        let back = mul(&t, &id);
+        assert!((0..4).all(|i| (back[i][i] - 1.0).abs() < 1e-12));
+        assert_eq!(inlier_ratio(&[[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]], pairs.into_iter(), 0.1), 0.5);
+    }
+}

@@ -1,0 +1,156 @@
+//! `biequi register REF SRC`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::Context as _;
+use biequi_core::{RegisterOptions, Registration, Timings};
+use clap::Args;
+
+use crate::{metrics, ModelArgs};
+
+/// Colour of the reference in `--merged` output (blue).
+pub const REF_COLOR: [u8; 3] = [0, 114, 189];
+/// Colour of the aligned source in `--merged` output (orange).
+pub const SRC_COLOR: [u8; 3] = [237, 145, 33];
+
+#[derive(Args, Debug)]
+pub struct RegisterArgs {
+    /// Reference cloud: the frame the result maps into (.ply, .pcd, .xyz/.txt/.csv, .npy).
+    #[arg(value_name = "REF")]
+    reference: PathBuf,
+    /// Source cloud: the cloud the transform moves.
+    #[arg(value_name = "SRC")]
+    source: PathBuf,
+    #[command(flatten)]
+    model: ModelArgs,
+    /// Print the result as one JSON object (T_ref_src, inliers, timings).
+    #[arg(long)]
+    json: bool,
+    /// Write T_ref_src to FILE as 4 lines of 4 numbers.
+    #[arg(long, value_name = "FILE")]
+    out_transform: Option<PathBuf>,
+    /// Write the reference (blue) and the aligned source (orange) to one binary PLY.
+    #[arg(long, value_name = "OUT.ply")]
+    merged: Option<PathBuf>,
+    /// Ground-truth T_ref_src (4×4 text file): also print the rotation and translation errors.
+    #[arg(long, value_name = "FILE")]
+    gt: Option<PathBuf>,
+}
+
+/// Read a cloud and drop non-finite points (organised PCD files mark holes with NaN), saying so.
+pub fn read_cloud(path: &Path, quiet: bool) -> anyhow::Result<Vec<[f64; 3]>> {
+    let mut p = biequi_io::read_point_cloud(path)?;
+    let n = p.len();
+    p.retain(|q| q.iter().all(|v| v.is_finite()));
+    if p.len() < n && !quiet {
+        eprintln!("biequi: {}: dropped {} point(s) with non-finite coordinates", path.display(), n - p.len());
+    }
+    if p.is_empty() {
+        return Err(crate::input_error(format!("{}: no point has finite coordinates", path.display())));
+    }
+    Ok(p)
+}
+
+pub fn options(m: &ModelArgs) -> RegisterOptions {
+    let mut o = RegisterOptions::default();
+    if let Some(v) = m.voxel_size {
+        o = o.with_voxel_size(v);
+    }
+    o
+}
+
+pub fn timings_json(t: &Timings) -> serde_json::Value {
+    serde_json::json!({
+        "prepare": t.prepare, "subsample": t.subsample, "knn": t.knn, "backbone": t.backbone,
+        "geo_embedding": t.geo_embedding, "transformer": t.transformer, "coarse_matching": t.coarse_matching,
+        "patches": t.patches, "fine_matching": t.fine_matching, "lgr": t.lgr, "total": t.total,
+    })
+}
+
+fn print_matrix(t: &metrics::T4) {
+    for row in t {
+        println!("  {}", row.iter().map(|v| format!("{v:>13.9}")).collect::<Vec<_>>().join(" "));
+    }
+}
+
+pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
+    if let Some(v) = a.model.voxel_size {
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(crate::input_error(format!("--voxel-size must be positive, got {v}")));
+        }
+    }
+    crate::init_threads(a.model.threads)?;
+    let t0 = Instant::now();
+    let gt = a.gt.as_deref().map(biequi_io::read_transform).transpose()?;
+    let (reg, label) = crate::model::load(a.model.weights.as_deref())?;
+    let load_s = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let x = read_cloud(&a.reference, a.json)?;
+    let y = read_cloud(&a.source, a.json)?;
+    let read_s = t1.elapsed().as_secs_f64();
+    let r: Registration = reg
+        .register_with(&x, &y, &options(&a.model))
+        .with_context(|| format!("registering {} onto {}", a.source.display(), a.reference.display()))?;
+    let t = r.t_ref_src;
+    if let Some(f) = &a.out_transform {
+        biequi_io::write_transform(f, &t)?;
+    }
+    if let Some(f) = &a.merged {
+        let mut pts = x.clone();
+        pts.extend(y.iter().map(|p| metrics::apply(&t, p)));
+        let mut colors = vec![REF_COLOR; x.len()];
+        colors.resize(pts.len(), SRC_COLOR);
+        biequi_io::write_ply(f, &pts, Some(&colors))?;
+    }
+    let gt_err = gt.map(|g| (metrics::rre_deg(&g, &t), metrics::rte(&g, &t)));
+    if a.json {
+        let j = serde_json::json!({
+            "reference": { "path": a.reference, "points": x.len() },
+            "source": { "path": a.source, "points": y.len() },
+            "weights": label,
+            "t_ref_src": t,
+            "num_correspondences": r.correspondences.len(),
+            "inlier_count": r.inlier_count,
+            "inlier_ratio": r.inlier_ratio,
+            "num_superpoints": r.num_superpoints,
+            "timings": timings_json(&r.timings),
+            "read_seconds": read_s,
+            "load_seconds": load_s,
+            "ground_truth": gt_err.map(|(rre, rte)| serde_json::json!({ "path": a.gt, "rre_deg": rre, "rte": rte })),
+        });
+        println!("{}", serde_json::to_string_pretty(&j)?);
+    } else {
+        println!("T_ref_src (x_ref = R·x_src + t; maps {} into {}):", a.source.display(), a.reference.display());
+        print_matrix(&t);
+        println!(
+            "inliers       {} of {} correspondences ({:.1} %)",
+            r.inlier_count,
+            r.correspondences.len(),
+            100.0 * r.inlier_ratio
+        );
+        println!("points        reference {}, source {}; superpoints {}, {}", x.len(), y.len(), r.num_superpoints[0], r.num_superpoints[1]);
+        let tm = &r.timings;
+        println!(
+            "time          {:.3} s (backbone {:.3}, transformer {:.3}, matching {:.3}, LGR {:.3}); reading {:.3} s, model load {:.3} s",
+            tm.total,
+            tm.backbone,
+            tm.transformer,
+            tm.coarse_matching + tm.patches + tm.fine_matching,
+            tm.lgr,
+            read_s,
+            load_s
+        );
+        println!("weights       {label}");
+        if let Some((rre, rte)) = gt_err {
+            println!("vs gt         rotation error {rre:.3}°, translation error {rte:.4} (input units)");
+        }
+        if let Some(f) = &a.out_transform {
+            println!("wrote         {}", f.display());
+        }
+        if let Some(f) = &a.merged {
+            println!("wrote         {} (reference blue, aligned source orange)", f.display());
+        }
+    }
+    Ok(())
+}
