@@ -19,6 +19,8 @@ pub enum MeshRole {
     Furniture,
     /// Small object on a surface.
     Prop,
+    /// A whole furnished room or house, in its own coordinates (floor at z = 0).
+    Room,
 }
 
 /// One mesh, in its own frame (x, y centred, floor at z = 0).
@@ -45,7 +47,7 @@ pub struct AssetCredit {
 }
 
 /// The meshes that fit indoor rooms: furniture up to 3 m × 3 m × 2.2 m, props up to 0.45 m and 20 000
-/// triangles (larger ones are skipped).
+/// triangles (larger ones are skipped), and the whole furnished rooms.
 #[derive(Clone, Debug, Default)]
 pub struct AssetLibrary {
     pub meshes: Vec<MeshAsset>,
@@ -70,6 +72,7 @@ impl AssetLibrary {
             let role = match f[c_cat] {
                 "furniture" => MeshRole::Furniture,
                 "prop" => MeshRole::Prop,
+                "room" => MeshRole::Room,
                 _ => continue,
             };
             let (verts, faces) = read_ply_mesh(&dir.join(f[c_path]))?;
@@ -86,12 +89,13 @@ impl AssetLibrary {
             let fits = match role {
                 MeshRole::Furniture => size.x <= 3.0 && size.y <= 3.0 && size.z <= 2.2 && size.z >= 0.2,
                 MeshRole::Prop => size.x.max(size.y).max(size.z) <= 0.45 && size.x.max(size.y) >= 0.03,
+                MeshRole::Room => true,
             };
             if !fits {
                 continue;
             }
-            // Re-centre exactly (x, y about the box centre, z from the lowest point).
-            let c = V3::new((lo.x + hi.x) * 0.5, (lo.y + hi.y) * 0.5, lo.z);
+            // Re-centre pieces exactly (x, y about the box centre, z from the lowest point); rooms stay put.
+            let c = if role == MeshRole::Room { V3::zeros() } else { V3::new((lo.x + hi.x) * 0.5, (lo.y + hi.y) * 0.5, lo.z) };
             let triangles = faces.iter().map(|t| [v[t[0] as usize] - c, v[t[1] as usize] - c, v[t[2] as usize] - c]).collect();
             meshes.push(MeshAsset {
                 path: f[c_path].to_string(),

@@ -43,6 +43,8 @@ pub struct SceneData {
     pub pairs: Vec<PairRecord>,
     /// Library indices of the catalogue meshes in the scene.
     pub meshes_used: Vec<usize>,
+    /// `procedural`, `procedural+meshes` or `room:<library path>`.
+    pub source: String,
 }
 
 /// Directory name of the scene of `seed`.
@@ -176,7 +178,18 @@ pub fn generate_scene_data(cfg: &SynthConfig, seed: u64) -> SceneData {
 /// `cfg.mesh_prop_share` when `lib` is given.
 pub fn generate_scene_data_with(cfg: &SynthConfig, seed: u64, lib: Option<&AssetLibrary>) -> SceneData {
     let mix = lib.map(|lib| MeshMix { lib, furniture_share: cfg.mesh_furniture_share, prop_share: cfg.mesh_prop_share });
-    let scene = generate_scene_with(seed, mix);
+    // With a library, a share of the scenes are whole furnished rooms (decided by a stream of their own).
+    let rooms = lib.map_or(Vec::new(), |l| l.with_role(crate::assets::MeshRole::Room));
+    let mut pick = SplitMix64::new(child_seed(seed, 7));
+    let scene = match lib {
+        Some(l) if !rooms.is_empty() && pick.chance(cfg.mesh_room_share) => crate::scene::room_scene(seed, l, *pick.pick(&rooms)),
+        _ => generate_scene_with(seed, mix),
+    };
+    let source = match (&scene.free_grid, lib) {
+        (Some(_), Some(l)) => format!("room:{}", l.meshes[scene.meshes_used[0]].path),
+        (None, Some(_)) => "procedural+meshes".to_string(),
+        _ => "procedural".to_string(),
+    };
     let n_frag = cfg.fragments_per_scene;
     let fpf = cfg.frames_per_fragment.max(1);
     let mut rng = SplitMix64::new(child_seed(seed, 1));
@@ -187,7 +200,7 @@ pub fn generate_scene_data_with(cfg: &SynthConfig, seed: u64, lib: Option<&Asset
         .map(|k| render_fragment(&scene, &poses[k * period..k * period + fpf], cfg, child_seed(seed, 1000 + k as u64)))
         .collect();
     let pairs = find_pairs(&fragments, cfg);
-    SceneData { name: scene_name(seed), seed, fragments, pairs, meshes_used: scene.meshes_used }
+    SceneData { name: scene_name(seed), seed, fragments, pairs, meshes_used: scene.meshes_used, source }
 }
 
 /// All pairs i < j whose overlap reaches `min_overlap`. Pairs whose overlap estimated on every 16th source
@@ -225,6 +238,8 @@ pub fn find_pairs(fragments: &[Fragment], cfg: &SynthConfig) -> Vec<PairRecord> 
 pub struct SceneSummary {
     pub name: String,
     pub seed: u64,
+    /// `procedural`, `procedural+meshes` or `room:<library path>`.
+    pub source: String,
     pub fragments: usize,
     pub points: Vec<usize>,
     pub pairs_3dmatch: usize,
@@ -293,6 +308,7 @@ pub fn write_scene(out: &Path, data: &SceneData, cfg: &SynthConfig) -> Result<Sc
     Ok(SceneSummary {
         name: data.name.clone(),
         seed: data.seed,
+        source: data.source.clone(),
         fragments: n,
         points: data.fragments.iter().map(|f| f.points.len()).collect(),
         pairs_3dmatch: hi.len(),

@@ -126,8 +126,10 @@ pub struct SynthConfig {
     pub assets_dir: Option<PathBuf>,
     /// With a library: probability that a piece of furniture is a catalogue mesh (0.5) ...
     pub mesh_furniture_share: f64,
-    /// ... and that a clutter object is a catalogue prop (0.3).
+    /// ... and that a clutter object is a catalogue prop (0.3) ...
     pub mesh_prop_share: f64,
+    /// ... and that a scene is one of the library's whole furnished rooms instead of a procedural one (0.2).
+    pub mesh_room_share: f64,
 }
 
 impl Default for SynthConfig {
@@ -150,6 +152,7 @@ impl Default for SynthConfig {
             assets_dir: None,
             mesh_furniture_share: 0.5,
             mesh_prop_share: 0.3,
+            mesh_room_share: 0.2,
         }
     }
 }

@@ -62,9 +62,51 @@ pub struct MeshMix<'a> {
     pub prop_share: f64,
 }
 
+/// Free floor of a mesh room on a 10 cm grid: a cell is free when the room's floor is below it, walls
+/// surround it, and no surface lies over it between 5 cm and 2 m height.
+#[derive(Clone, Debug)]
+pub struct FreeGrid {
+    pub x0: f64,
+    pub y0: f64,
+    pub cell: f64,
+    pub nx: usize,
+    pub ny: usize,
+    pub free: Vec<bool>,
+    /// Cells with geometry between 5 cm and 2 m: things to look at.
+    pub occupied: Vec<[f64; 2]>,
+}
+
+impl FreeGrid {
+    /// Free with every cell within `margin` free too.
+    pub fn is_free(&self, x: f64, y: f64, margin: f64) -> bool {
+        let r = (margin / self.cell).ceil() as i64;
+        let ci = ((x - self.x0) / self.cell).floor() as i64;
+        let cj = ((y - self.y0) / self.cell).floor() as i64;
+        for dj in -r..=r {
+            for di in -r..=r {
+                let (i, j) = (ci + di, cj + dj);
+                if i < 0 || j < 0 || i >= self.nx as i64 || j >= self.ny as i64 || !self.free[j as usize * self.nx + i as usize] {
+                    return false;
+                }
+            }
+        }
+        true
+    }
+
+    /// Centres of the free cells.
+    pub fn free_cells(&self) -> Vec<[f64; 2]> {
+        (0..self.nx * self.ny)
+            .filter(|&k| self.free[k])
+            .map(|k| [self.x0 + ((k % self.nx) as f64 + 0.5) * self.cell, self.y0 + ((k / self.nx) as f64 + 0.5) * self.cell])
+            .collect()
+    }
+}
+
 /// A generated scene.
 #[derive(Clone, Debug)]
 pub struct Scene {
+    /// For a whole mesh room: its free floor (then `rects` is its bounding rectangle and is_free uses this).
+    pub free_grid: Option<FreeGrid>,
     /// Library indices of the meshes placed in the scene (sorted).
     pub meshes_used: Vec<usize>,
     pub seed: u64,
@@ -84,6 +126,9 @@ impl Scene {
 
     /// True when (x, y) is on the floor plan and at least `margin` from every piece of furniture.
     pub fn is_free(&self, x: f64, y: f64, wall_margin: f64, margin: f64) -> bool {
+        if let Some(g) = &self.free_grid {
+            return g.is_free(x, y, wall_margin.max(margin));
+        }
         self.rect_at(x, y, wall_margin).is_some()
             && self.footprints.iter().all(|f| {
                 f.height == 0.0
@@ -241,7 +286,74 @@ pub fn generate_scene_with(seed: u64, mix: Option<MeshMix<'_>>) -> Scene {
         b.furnish(ri, kind);
     }
     let Builder { prims, foot, rects, connections, used, .. } = b;
-    Scene { meshes_used: used.into_iter().collect(), seed, height: h, rects, connections, footprints: foot, bvh: Bvh::build(prims) }
+    Scene { free_grid: None, meshes_used: used.into_iter().collect(), seed, height: h, rects, connections, footprints: foot, bvh: Bvh::build(prims) }
+}
+
+/// A scene made of one whole furnished room of the library (index `mi`, role Room).
+pub fn room_scene(seed: u64, lib: &AssetLibrary, mi: usize) -> Scene {
+    let m = &lib.meshes[mi];
+    let prims: Vec<Primitive> = m.triangles.iter().map(|t| Primitive::triangle(t[0], t[1], t[2])).collect();
+    let bvh = Bvh::build(prims);
+    let b = bvh.bounds();
+    let cell = 0.1;
+    let (x0, y0) = (b.min.x, b.min.y);
+    let nx = ((b.max.x - x0) / cell).ceil() as usize + 1;
+    let ny = ((b.max.y - y0) / cell).ceil() as usize + 1;
+    // Occupied: sample every triangle at ≤ 4 cm and mark the cells of samples between 5 cm and 2 m.
+    let mut occ = vec![false; nx * ny];
+    for t in &m.triangles {
+        let (e1, e2) = (t[1] - t[0], t[2] - t[0]);
+        let (lo, hi) = (t[0].z.min(t[1].z).min(t[2].z), t[0].z.max(t[1].z).max(t[2].z));
+        if hi < 0.05 || lo > 2.0 {
+            continue;
+        }
+        let n = ((e1.norm().max(e2.norm()) / 0.04).ceil() as usize).max(1);
+        for a in 0..=n {
+            for c in 0..=(n - a) {
+                let p = t[0] + e1 * (a as f64 / n as f64) + e2 * (c as f64 / n as f64);
+                if p.z < 0.05 || p.z > 2.0 {
+                    continue;
+                }
+                let i = ((p.x - x0) / cell).floor() as usize;
+                let j = ((p.y - y0) / cell).floor() as usize;
+                if i < nx && j < ny {
+                    occ[j * nx + i] = true;
+                }
+            }
+        }
+    }
+    let mut free = vec![false; nx * ny];
+    let mut occupied = Vec::new();
+    for j in 0..ny {
+        for i in 0..nx {
+            let (x, y) = (x0 + (i as f64 + 0.5) * cell, y0 + (j as f64 + 0.5) * cell);
+            if occ[j * nx + i] {
+                occupied.push([x, y]);
+                continue;
+            }
+            let o = V3::new(x, y, 1.0);
+            let down = bvh.intersect(&crate::geom::Ray { o, d: V3::new(0.0, 0.0, -1.0) }, 1e-6, 2.0);
+            let floor = down.is_some_and(|h| h.t > 0.9 && h.t < 1.1);
+            // Enclosed: eight horizontal rays at 1.2 m all meet something within 25 m.
+            let enclosed = (0..8).all(|k| {
+                let a = k as f64 * std::f64::consts::FRAC_PI_4;
+                let d = V3::new(a.cos(), a.sin(), 0.0);
+                bvh.intersect(&crate::geom::Ray { o: V3::new(x, y, 1.2), d }, 1e-6, 25.0).is_some()
+            });
+            free[j * nx + i] = floor && enclosed;
+        }
+    }
+    let grid = FreeGrid { x0, y0, cell, nx, ny, free, occupied };
+    Scene {
+        free_grid: Some(grid),
+        meshes_used: vec![mi],
+        seed,
+        height: b.max.z,
+        rects: vec![Rect { x0: b.min.x, y0: b.min.y, x1: b.max.x, y1: b.max.y, room: 0 }],
+        connections: Vec::new(),
+        footprints: Vec::new(),
+        bvh,
+    }
 }
 
 impl<'r> Builder<'r> {

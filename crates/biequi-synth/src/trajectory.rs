@@ -48,6 +48,22 @@ impl Default for TrajectoryConfig {
 }
 
 fn free_point(scene: &Scene, rng: &mut SplitMix64) -> [f64; 2] {
+    if let Some(g) = &scene.free_grid {
+        let cells = g.free_cells();
+        let mut last = [0.5 * (g.x0 * 2.0 + g.nx as f64 * g.cell), 0.5 * (g.y0 * 2.0 + g.ny as f64 * g.cell)];
+        if cells.is_empty() {
+            return last;
+        }
+        for _ in 0..400 {
+            let c = *rng.pick(&cells);
+            let p = [c[0] + rng.range(-0.05, 0.05), c[1] + rng.range(-0.05, 0.05)];
+            last = p;
+            if scene.is_free(p[0], p[1], 0.45, 0.35) {
+                return p;
+            }
+        }
+        return last;
+    }
     let areas: Vec<f64> = scene.rects.iter().map(|r| (r.x1 - r.x0) * (r.y1 - r.y0)).collect();
     let total: f64 = areas.iter().sum();
     let mut last = [0.0; 2];
@@ -176,6 +192,11 @@ fn look_target(scene: &Scene, from: V3, rng: &mut SplitMix64) -> Option<V3> {
         return None;
     }
     let mut cands: Vec<V3> = Vec::new();
+    if let Some(g) = &scene.free_grid {
+        for c in g.occupied.iter().step_by(7) {
+            cands.push(V3::new(c[0], c[1], rng.range(0.3, 1.5)));
+        }
+    }
     for f in &scene.footprints {
         if f.height > 0.0 {
             cands.push(V3::new(0.5 * (f.min[0] + f.max[0]), 0.5 * (f.min[1] + f.max[1]), f.height.min(1.6) * 0.8));

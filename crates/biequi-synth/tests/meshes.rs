@@ -141,3 +141,53 @@ fn mesh_datasets_are_identical_on_one_and_two_threads_and_carry_credits() {
     }
     assert!(outs[0] == outs[1], "mesh datasets differ between 1 and 2 threads");
 }
+
+/// Every whole furnished room gives free floor, camera paths that stay on it (never inside geometry),
+/// and fragments whose points coincide under the ground truth.
+#[test]
+fn whole_rooms_have_free_floor_and_exact_ground_truth() {
+    let Some(lib) = library() else { return };
+    let rooms = lib.with_role(biequi_synth::assets::MeshRole::Room);
+    assert!(rooms.len() >= 3);
+    for (k, &mi) in rooms.iter().enumerate() {
+        let scene = biequi_synth::scene::room_scene(k as u64, lib, mi);
+        let grid = scene.free_grid.as_ref().unwrap();
+        let free = grid.free.iter().filter(|&&f| f).count();
+        assert!(free as f64 * 0.01 > 4.0, "{}: only {free} free cells", lib.meshes[mi].path);
+        let mut rng = biequi_synth::rng::SplitMix64::new(k as u64);
+        let poses = biequi_synth::trajectory::camera_path(&scene, 300, &Default::default(), &mut rng);
+        let off = poses.iter().filter(|p| !grid.is_free(p.translation.vector.x, p.translation.vector.y, 0.0)).count();
+        assert!(off <= 3, "{}: {off}/300 poses off the free floor", lib.meshes[mi].path);
+    }
+    // Ground truth on one room, noise-free.
+    let mut cfg = small();
+    cfg.camera = CameraConfig { pixel_stride: 3, ..CameraConfig::default().noise_free() };
+    cfg.fusion_drift_m = 0.0;
+    cfg.fusion_drift_deg = 0.0;
+    cfg.mesh_room_share = 1.0;
+    let seed = TEST_SEEDS.start + 5;
+    let data = generate_scene_data_with(&cfg, seed, Some(lib));
+    assert!(data.source.starts_with("room:"), "{}", data.source);
+    let mi = data.meshes_used[0];
+    let scene = biequi_synth::scene::room_scene(seed, lib, mi);
+    let (mut on, mut front) = (0usize, 0usize);
+    for p in &data.pairs {
+        let pose_i = data.fragments[p.i].pose;
+        for q in data.fragments[p.j].points.iter().step_by(5) {
+            let x = (p.t_ref_src * nalgebra::Vector4::new(q[0] as f64, q[1] as f64, q[2] as f64, 1.0)).xyz();
+            if x.z < 0.4 || (585.0 * x.x / x.z).abs() > 320.0 || (585.0 * x.y / x.z).abs() > 240.0 {
+                continue;
+            }
+            let d = x.norm();
+            let ray = Ray { o: pose_i.translation.vector, d: pose_i.rotation * (x / d) };
+            let t = scene.bvh.intersect(&ray, 1e-6, 100.0).map_or(f64::INFINITY, |h| h.t);
+            if (t - d).abs() < 0.003 {
+                on += 1;
+            } else if t > d + 0.003 {
+                front += 1;
+            }
+        }
+    }
+    assert!(on >= 500, "{}: only {on} points on the surface", data.source);
+    assert!((front as f64) < 0.02 * on as f64, "{}: {front} points in free space vs {on} on the surface", data.source);
+}
