@@ -31,9 +31,24 @@ def check_cloud(points: np.ndarray, what: str) -> np.ndarray:
     return points
 
 
+TIE_BITS = 20
+TIE_OFFSET = 0x5A3C7
+
+
+def tie_key(d2) -> np.ndarray:
+    """The comparison key of squared distances (docs/MODEL.md §0): the float64 bit pattern plus a fixed odd
+    offset, rounded down to a multiple of 2^20 (32 significant bits). Monotone; merges values that differ by
+    float64 rounding, so exact ties on lattice-like scans stay ties in every pose."""
+    d2 = np.ascontiguousarray(d2, dtype=np.float64)
+    bits = d2.view(np.uint64)
+    mask = np.uint64(~((1 << TIE_BITS) - 1) & 0xFFFFFFFFFFFFFFFF)
+    rounded = ((bits + np.uint64(TIE_OFFSET)) & mask).view(np.float64)
+    return np.where(np.isfinite(d2) & (d2 > 0), rounded, d2)
+
+
 def visit_order(points: np.ndarray) -> np.ndarray:
-    """Indices by squared distance to the centroid, ties by index (points are already centred)."""
-    key = np.einsum("ij,ij->i", points, points)
+    """Indices by squared distance to the centroid (as tie keys), ties by index (points are centred)."""
+    key = tie_key(np.einsum("ij,ij->i", points, points))
     return np.argsort(key, kind="stable")
 
 
@@ -43,30 +58,30 @@ def radius_subsample(points: np.ndarray, candidates: np.ndarray, radius: float) 
     the radius; the k-d tree only finds those candidates faster."""
     pts = points[candidates]
     tree = cKDTree(pts)
-    r2 = radius * radius
+    r2 = tie_key(radius * radius)
     suppressed = np.zeros(len(pts), dtype=bool)
     kept = []
     for pos in range(len(pts)):
         if suppressed[pos]:
             continue
         kept.append(pos)
-        near = np.asarray(tree.query_ball_point(pts[pos], radius), dtype=np.int64)
+        near = np.asarray(tree.query_ball_point(pts[pos], radius * (1 + 1e-9)), dtype=np.int64)
         d = pts[near] - pts[pos]
-        suppressed[near[np.einsum("ij,ij->i", d, d) < r2]] = True
+        suppressed[near[tie_key(np.einsum("ij,ij->i", d, d)) < r2]] = True
     return candidates[np.asarray(kept, dtype=np.int64)]
 
 
 def knn(queries: torch.Tensor, supports: torch.Tensor, k: int) -> torch.Tensor:
-    """(Q, min(k, S)) indices of the nearest supports, ascending squared distance, ties by support index.
+    """(Q, min(k, S)) indices of the nearest supports by (tie key of the squared distance, support index).
 
-    The k-d tree is exact; only an exact tie between the k-th and (k+1)-th distance could pick another
-    support than the contract's index rule, which real coordinates never produce."""
+    The k-d tree is exact; candidates beyond the k-th cover key ties at the boundary (up to 8 of them)."""
     q, s = queries.numpy(), supports.numpy()
     k = min(k, len(s))
-    _, idx = cKDTree(s).query(q, k=k)
-    idx = np.asarray(idx, dtype=np.int64).reshape(len(q), k)
-    d = ((s[idx] - q[:, None, :]) ** 2).sum(-1)
-    order = np.lexsort((idx, d), axis=1)
+    extra = min(k + 8, len(s))            # room for supports whose key ties with the k-th
+    _, idx = cKDTree(s).query(q, k=extra)
+    idx = np.asarray(idx, dtype=np.int64).reshape(len(q), extra)
+    d = tie_key(((s[idx] - q[:, None, :]) ** 2).sum(-1))
+    order = np.lexsort((idx, d), axis=1)[:, :k]
     return torch.from_numpy(np.take_along_axis(idx, order, 1))
 
 
@@ -132,7 +147,7 @@ def prepare_cloud(points, config: ModelConfig, what: str = "cloud") -> CloudGeom
 def build_patches(dense: torch.Tensor, superpoints: torch.Tensor, patch_size: int):
     """Every dense point joins its nearest superpoint; a patch keeps its `patch_size` nearest members."""
     owner = knn(dense, superpoints, 1)[:, 0]
-    dist = ((dense - superpoints[owner]) ** 2).sum(-1)
+    dist = torch.from_numpy(tie_key(((dense - superpoints[owner]) ** 2).sum(-1).numpy()))
     n_s = superpoints.shape[0]
     patches = torch.full((n_s, patch_size), -1, dtype=torch.long)
     counts = torch.zeros(n_s, dtype=torch.long)

@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 from .config import ModelConfig
+from .geometry import tie_key
 from .layers import HybridFFN, VNLinear, VNRMSNorm, layer_norm, vn_linear, vnorm
 
 Features = Tuple[torch.Tensor, torch.Tensor]   # scalars (N, d), vectors (N, d_v, 3)
@@ -31,7 +32,7 @@ def geometric_indices(points: torch.Tensor, config: ModelConfig):
     k_a = min(config.angle_k, n - 1)
     if k_a == 0:
         return rho, None
-    sq = (diff * diff).sum(-1)
+    sq = torch.from_numpy(tie_key((diff * diff).sum(-1).cpu().numpy())).to(points.device)
     order = torch.sort(sq, dim=1, stable=True).indices[:, :k_a + 1]      # (N, k_a + 1)
     anchors = []
     for i in range(n):
