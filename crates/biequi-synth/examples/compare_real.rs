@@ -3,13 +3,15 @@
 //! `cargo run -p biequi-synth --release --example compare_real [-- N_SCENES]`
 //!
 //! Reads the real fragments from `$BIEQUI_DATA/3dmatch` (default: `../shared/data/3dmatch` next to the
-//! repository) and generates `N_SCENES` (default 3) test-split scenes with the default configuration.
+//! repository) and generates `N_SCENES` (default 3) test-split scenes with the default configuration,
+//! primitives only, and, when the mesh library is found (`$BIEQUI_ASSETS`, default `../shared/assets`),
+//! also procedural rooms with catalogue meshes and whole furnished rooms.
 //! Prints the mean (min–max) of each statistic of [`biequi_synth::stats::cloud_stats`] over the fragments,
 //! for the synthetic fragments as written (6 mm) and thinned to 1.2 cm like the real preprocessed ones.
 //! Also checks which frame the real gt.info's points are expressed in.
 
 use biequi_synth::stats::{cloud_stats, CloudStats};
-use biequi_synth::{generate_scene_data, read_ply, voxel_thin, SynthConfig, TEST_SEEDS};
+use biequi_synth::{read_ply, voxel_thin, SynthConfig, TEST_SEEDS};
 use nalgebra::Matrix4;
 use std::path::PathBuf;
 
@@ -55,23 +57,42 @@ fn main() {
     } else {
         println!("(real fragments not found at {}: skipped)", frag_dir.display());
     }
-    let cfg = SynthConfig::default();
-    let mut raw = Vec::new();
-    let mut thin = Vec::new();
-    let mut pairs = (0usize, 0usize);
-    for s in 0..n_scenes {
-        let d = generate_scene_data(&cfg, TEST_SEEDS.start + s);
-        pairs.0 += d.pairs.iter().filter(|p| p.overlap > cfg.lo_overlap).count();
-        pairs.1 += d.pairs.iter().filter(|p| p.overlap <= cfg.lo_overlap).count();
-        for f in &d.fragments {
-            raw.push(cloud_stats(&f.points));
-            let t = voxel_thin(f.points.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]), 0.012);
-            thin.push(cloud_stats(&t));
-        }
+    // Mesh library (BIEQUI_ASSETS, default ../shared/assets): adds rows for procedural rooms with
+    // catalogue meshes and for the whole furnished rooms.
+    let assets = std::env::var_os("BIEQUI_ASSETS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets"));
+    let lib = if assets.join("catalog.tsv").is_file() { Some(biequi_synth::assets::AssetLibrary::load(&assets).expect("mesh library")) } else { None };
+    let mut variants: Vec<(&str, f64, bool)> = vec![("primitives", 0.0, false)];
+    if lib.is_some() {
+        variants.push(("procedural + meshes", 0.0, true));
+        variants.push(("whole mesh rooms", 1.0, true));
+    } else {
+        println!("(no mesh library at {}: primitives only)", assets.display());
     }
-    summary(&format!("synthetic, 6 mm ({n_scenes} scenes)"), &raw);
-    summary("synthetic, thinned to 1.2 cm", &thin);
-    println!("\nsynthetic pairs: {} 3DMatch + {} 3DLoMatch in {n_scenes} scenes", pairs.0, pairs.1);
+    let mut counts = Vec::new();
+    for (label, room_share, meshes) in variants {
+        let cfg = SynthConfig { mesh_room_share: room_share, ..Default::default() };
+        let mut raw = Vec::new();
+        let mut thin = Vec::new();
+        let mut pairs = (0usize, 0usize);
+        for s in 0..n_scenes {
+            let d = biequi_synth::dataset::generate_scene_data_with(&cfg, TEST_SEEDS.start + s, if meshes { lib.as_ref() } else { None });
+            pairs.0 += d.pairs.iter().filter(|p| p.overlap > cfg.lo_overlap).count();
+            pairs.1 += d.pairs.iter().filter(|p| p.overlap <= cfg.lo_overlap).count();
+            for f in &d.fragments {
+                raw.push(cloud_stats(&f.points));
+                let t = voxel_thin(f.points.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]), 0.012);
+                thin.push(cloud_stats(&t));
+            }
+        }
+        summary(&format!("{label}, 6 mm ({n_scenes} scenes)"), &raw);
+        summary(&format!("{label}, thinned to 1.2 cm"), &thin);
+        counts.push((label, pairs));
+    }
+    for (label, pairs) in counts {
+        println!("{label}: {} 3DMatch + {} 3DLoMatch pairs in {n_scenes} scenes", pairs.0, pairs.1);
+    }
     // Which frame are the real gt.info points in? Compare its first row (Σz, −Σy over N) with the centroid
     // of the source's overlapping points in the source frame and in the reference frame.
     let log = dir.join("benchmarks/3DMatch/7-scenes-redkitchen/gt.log");

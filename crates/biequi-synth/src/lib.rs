@@ -10,6 +10,9 @@
 //! into one fragment in the first frame's camera coordinates and thinned on a 6 mm voxel grid, as the
 //! 3DMatch fragments were.
 //!
+//! With a mesh library ([`assets`], `SynthConfig::assets_dir`) procedural rooms also get catalogue
+//! furniture and props, and some scenes are whole furnished rooms ([`scene::room_scene`]).
+//!
 //! [`generate_dataset`] writes
 //! ```text
 //! OUT/metadata.json
