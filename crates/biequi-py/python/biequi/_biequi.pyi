@@ -1,0 +1,30 @@
+# Stubs of the native module (crates/biequi-py/src/lib.rs). Use the facade in biequi/__init__.py.
+from typing import Any, Dict, Optional, Union
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+class Registrar:
+    def __init__(
+        self,
+        weights: Union[str, bytes, None] = None,
+        *,
+        voxel_size: Optional[float] = None,
+        threads: Optional[int] = None,
+        num_correspondences: Optional[int] = None,
+        sinkhorn_iterations: Optional[int] = None,
+        acceptance_radius: Optional[float] = None,
+    ) -> None: ...
+    def register(self, reference: npt.ArrayLike, source: npt.ArrayLike) -> Dict[str, Any]: ...
+    def config_json(self) -> str: ...
+    @property
+    def threads(self) -> int: ...
+    @property
+    def weights(self) -> str: ...
+    @property
+    def voxel_size(self) -> Optional[float]: ...
+
+def read_point_cloud(path: str) -> npt.NDArray[np.float64]: ...
+def embedded_weights() -> Optional[str]: ...

@@ -1,0 +1,169 @@
+"""A real registration through the wheel: the golden transform, bi-equivariance seen from Python,
+GIL release, thread-count independence and fork safety."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import threading
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+import biequi
+
+
+def rigid(seed: int, scale: float = 3.0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    t = np.eye(4)
+    t[:3, :3] = q
+    t[:3, 3] = rng.normal(size=3) * scale
+    return t
+
+
+def apply(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return p @ t[:3, :3].T + t[:3, 3]
+
+
+def test_golden_transform_and_result_shape(registrar, golden):
+    r = registrar.register(golden["ref.points"], golden["src.points"])
+    assert isinstance(r, biequi.RegistrationResult)
+    assert r.transform.shape == (4, 4) and r.transform.dtype == np.float64
+    np.testing.assert_allclose(r.transform, golden["transform"], atol=1e-5)
+    np.testing.assert_array_equal(r.transform[3], [0, 0, 0, 1])
+    k = len(r.correspondences)
+    assert k >= 3
+    assert r.correspondences.shape == (k, 2) and r.correspondences.dtype == np.int64
+    assert r.correspondences.min() >= 0 and r.correspondences.max() < 2000
+    assert r.scores.shape == (k,) and r.scores.dtype == np.float32
+    assert np.all((r.scores > 0) & (r.scores <= 1))
+    assert r.inliers.dtype == np.bool_ and int(r.inliers.sum()) == r.inlier_count
+    assert r.inlier_ratio == pytest.approx(r.inlier_count / k)
+    assert r.timings["total"] > 0 and "backbone" in r.timings
+    assert len(r.num_superpoints) == 2
+    np.testing.assert_array_equal(r.rotation, r.transform[:3, :3])
+
+
+def test_bi_equivariance(registrar, golden):
+    x, y = golden["ref.points"], golden["src.points"]
+    base = registrar.register(x, y)
+    for seed in range(3):
+        t1, t2 = rigid(2 * seed + 1), rigid(2 * seed + 2)
+        moved = registrar.register(apply(t1, x), apply(t2, y))
+        # register(T1·X, T2·Y) = T1 · T · T2⁻¹
+        np.testing.assert_allclose(moved.transform, t1 @ base.transform @ np.linalg.inv(t2), atol=1e-6)
+        np.testing.assert_array_equal(moved.correspondences, base.correspondences)
+        np.testing.assert_allclose(moved.scores, base.scores, rtol=1e-4, atol=1e-6)
+
+
+def test_swapping_inputs_inverts(registrar, golden):
+    fwd = registrar.register(golden["ref.points"], golden["src.points"])
+    bwd = registrar.register(golden["src.points"], golden["ref.points"])
+    np.testing.assert_allclose(bwd.transform @ fwd.transform, np.eye(4), atol=5e-2)
+
+
+def test_float32_strided_fortran_and_lists(registrar, golden):
+    x, y = golden["ref.points"], golden["src.points"]
+    want = registrar.register(x, y).transform
+    np.testing.assert_allclose(registrar.register(x.astype(np.float32), y.astype(np.float32)).transform, want, atol=1e-4)
+    np.testing.assert_allclose(registrar.register(np.asfortranarray(x), np.asfortranarray(y)).transform, want, atol=1e-12)
+    big = np.zeros((2000, 6))
+    big[:, ::2] = x
+    np.testing.assert_allclose(registrar.register(big[:, ::2], y).transform, want, atol=1e-12)
+    ro = x.copy()
+    ro.setflags(write=False)
+    np.testing.assert_allclose(registrar.register(ro, y.tolist()).transform, want, atol=1e-12)
+
+
+def test_thread_count_does_not_change_the_result(tiny_path, golden):
+    one = biequi.Registrar(tiny_path, threads=1).register(golden["ref.points"], golden["src.points"])
+    two = biequi.Registrar(tiny_path, threads=2).register(golden["ref.points"], golden["src.points"])
+    np.testing.assert_array_equal(one.transform, two.transform)
+    np.testing.assert_array_equal(one.correspondences, two.correspondences)
+
+
+def test_gil_is_released(registrar, golden):
+    x, y = golden["ref.points"], golden["src.points"]
+    t0 = time.perf_counter()
+    registrar.register(x, y)
+    duration = time.perf_counter() - t0
+    worker = threading.Thread(target=registrar.register, args=(x, y))
+    stamps = []
+    worker.start()
+    while worker.is_alive():
+        stamps.append(time.perf_counter())
+    worker.join()
+    gaps = np.diff(stamps) if len(stamps) > 1 else np.array([duration])
+    # With the GIL held for the whole call this thread would stall for about `duration`.
+    assert gaps.max() < 0.5 * duration, f"main thread stalled {gaps.max():.3f} s of a {duration:.3f} s call"
+
+
+def _child(weights, x, y, q):
+    try:
+        q.put(biequi.Registrar(weights, threads=2).register(x, y).transform)
+    except BaseException as e:  # pragma: no cover - reported to the parent
+        q.put(repr(e))
+
+
+def _child_reuse(q):
+    try:
+        q.put(_SHARED["reg"].register(_SHARED["x"], _SHARED["y"]).transform)
+    except BaseException as e:  # pragma: no cover
+        q.put(repr(e))
+
+
+_SHARED: dict = {}
+
+
+def registrar_weights() -> str:
+    from conftest import GOLDEN
+
+    return str(GOLDEN / "tiny.safetensors")
+
+
+@pytest.mark.skipif(not hasattr(mp, "get_context") or "fork" not in mp.get_all_start_methods(), reason="no fork")
+def test_safe_after_fork(registrar, golden):
+    x, y = golden["ref.points"], golden["src.points"]
+    want = registrar.register(x, y).transform  # the parent's pool now exists
+    _SHARED.update(reg=registrar, x=x, y=y)
+    ctx = mp.get_context("fork")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # Python ≥ 3.12 warns about fork with threads
+        # the parent's registrar (its pool's threads do not exist in the child) and a fresh one
+        for target, args in [(_child_reuse, ()), (_child, (registrar_weights(), x, y))]:
+            q = ctx.Queue()
+            p = ctx.Process(target=target, args=(*args, q))
+            p.start()
+            got = q.get(timeout=120)
+            p.join(timeout=30)
+            assert not isinstance(got, str), got
+            np.testing.assert_array_equal(got, want)
+            assert p.exitcode == 0
+
+
+def test_one_shot_register(tiny_path, golden):
+    r = biequi.register(golden["ref.points"], golden["src.points"], weights=tiny_path, threads=1)
+    np.testing.assert_allclose(r.transform, golden["transform"], atol=1e-5)
+
+
+def test_registrar_properties(registrar, tiny_path):
+    assert registrar.threads == 2
+    assert registrar.config["d_model"] == 16
+    assert registrar.voxel_size == pytest.approx(0.025)
+    assert "tiny.safetensors" in repr(registrar)
+    r = biequi.Registrar(tiny_path.read_bytes(), voxel_size=0.05)
+    assert r.voxel_size == 0.05
+
+
+def test_voxel_size_scales_every_length(tiny_path, golden):
+    # Data 10× larger with a 10× larger voxel size gives the same rotation and a 10× translation.
+    x, y = golden["ref.points"], golden["src.points"]
+    base = biequi.Registrar(tiny_path).register(x, y)
+    big = biequi.Registrar(tiny_path, voxel_size=0.25).register(10 * x, 10 * y)
+    np.testing.assert_allclose(big.transform[:3, :3], base.transform[:3, :3], atol=1e-6)
+    np.testing.assert_allclose(big.transform[:3, 3], 10 * base.transform[:3, 3], atol=1e-5)
