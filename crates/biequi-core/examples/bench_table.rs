@@ -105,7 +105,7 @@ fn main() {
     let reg = Registrar::new(&ModelWeights::random(&cfg, 1)).expect("random model");
     let opts = RegisterOptions::default().with_threads(threads);
     let mut pairs: Vec<(String, Vec<[f64; 3]>, Vec<[f64; 3]>)> = Vec::new();
-    let (x, y) = biequi_core::synthetic::room_pair_radius(90_000, 1, 2.6);
+    let (x, y) = biequi_core::synthetic::room_pair_radius(160_000, 1, 1.5);
     pairs.push(("generated room".into(), x, y));
     let frag = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/3dmatch/fragments/7-scenes-redkitchen");
     match (biequi_core::io::read_ply(frag.join("cloud_bin_0.ply")), biequi_core::io::read_ply(frag.join("cloud_bin_6.ply"))) {

@@ -2,6 +2,7 @@
 //! Kabsch (§9). Every tie is broken by the smaller index.
 
 use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 use std::num::NonZeroUsize;
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
@@ -67,6 +68,34 @@ pub fn visit_order(p: &[Point]) -> Vec<usize> {
     order
 }
 
+/// A multiply-xor hasher for integer cell keys (SipHash dominated the subsampling time).
+#[derive(Default)]
+struct CellHasher(u64);
+
+impl Hasher for CellHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for c in bytes.chunks(8) {
+            let mut b = [0u8; 8];
+            b[..c.len()].copy_from_slice(c);
+            self.write_u64(u64::from_le_bytes(b));
+        }
+    }
+    fn write_u64(&mut self, v: u64) {
+        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    }
+    fn write_i64(&mut self, v: i64) {
+        self.write_u64(v as u64);
+    }
+    fn write_usize(&mut self, v: usize) {
+        self.write_u64(v as u64);
+    }
+}
+
+type CellMap = HashMap<[i64; 3], Vec<usize>, BuildHasherDefault<CellHasher>>;
+
 #[inline]
 fn cell_of(p: &Point, r: f64) -> [i64; 3] {
     // Clamped so absurd coordinates cannot overflow; clamping keeps neighbouring cells adjacent.
@@ -79,7 +108,7 @@ fn cell_of(p: &Point, r: f64) -> [i64; 3] {
 /// gives exactly the naive result. Returns the kept indices in visit order.
 pub fn subsample_level(p: &[Point], candidates: &[usize], r: f64) -> Vec<usize> {
     let r2 = tie_key(r * r);
-    let mut grid: HashMap<[i64; 3], Vec<usize>> = HashMap::new();
+    let mut grid: CellMap = CellMap::default();
     let mut kept = Vec::new();
     for &i in candidates {
         let c = cell_of(&p[i], r);
@@ -191,6 +220,21 @@ impl<'a> KnnIndex<'a> {
         let dk = out[k - 1].0;
         let dk1 = out[k].0;
         if tie_key(dk1) == tie_key(dk) || dk1 <= dk * (1.0 + 1e-9) + 1e-300 {
+            // A tie across the boundary (common on lattice-like scans): first try a wider k-NN; only if
+            // the tie extends past it, collect everything up to that distance.
+            let wide = (2 * k + 8).min(n);
+            let res = tree.query(q).nearest_n::<SquaredEuclidean<f64>>(NonZeroUsize::new(wide).unwrap()).execute();
+            out.clear();
+            out.extend(res.iter().map(|r| {
+                let j = r.item as usize;
+                (dist2(q, &self.support[j]), j)
+            }));
+            sort_pairs(out);
+            let last = out[out.len() - 1].0;
+            if wide == n || (tie_key(last) != tie_key(dk) && last > dk * (1.0 + 1e-9) + 1e-300) {
+                out.truncate(k);
+                return;
+            }
             let radius = dk1 * (1.0 + 1e-6) + 1e-300;
             let all = tree.query(q).within::<SquaredEuclidean<f64>>(radius).unsorted().execute();
             out.clear();

@@ -7,7 +7,7 @@ use rayon::prelude::*;
 use crate::error::WeightsError;
 use crate::geometry::{Knn, Point};
 use crate::tensor::{
-    add_bias, gemm_seq, layer_norm, layer_norm_row, leaky, matmul_nt, sigmoid, vn_norms_point, vn_rms,
+    add_bias, gemm_seq, layer_norm, layer_norm_row, leaky, matmul_nt, sigmoid, sigmoid_bias_rows, vn_norms_point, vn_rms,
     vn_rms_point,
 };
 use crate::weights::{Init, Vb};
@@ -232,25 +232,26 @@ impl HybridConv {
                         ];
                         let rho = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() as f32;
                         let me = &mut m[ed * 3 * cv..(ed + 1) * 3 * cv];
-                        for kk in 0..3 {
+                        let vec_rel = &self.vec_rel[..cv];
+                        for (kk, row) in me.chunks_exact_mut(cv).enumerate() {
                             let dk = d[kk] as f32;
-                            let row = &mut me[kk * cv..(kk + 1) * cv];
-                            for c in 0..cv {
-                                row[c] = self.vec_rel[c] * dk;
-                            }
                             if let (Some(am), Some(bm)) = (&am, &bm) {
                                 let ar = &am[(j * 3 + kk) * cv..(j * 3 + kk + 1) * cv];
                                 let br = &bm[(q * 3 + kk) * cv..(q * 3 + kk + 1) * cv];
-                                for c in 0..cv {
-                                    row[c] += ar[c] + br[c];
+                                for (((r, &w), &x), &y) in row.iter_mut().zip(vec_rel).zip(ar).zip(br) {
+                                    *r = w * dk + (x + y);
+                                }
+                            } else {
+                                for (r, &w) in row.iter_mut().zip(vec_rel) {
+                                    *r = w * dk;
                                 }
                             }
                         }
                         vn_norms_point(me, cv, &mut nrm[ed * cv..(ed + 1) * cv]);
                         let he = &mut h[ed * cs..(ed + 1) * cs];
                         let aj = &a[j * cs..(j + 1) * cs];
-                        for c in 0..cs {
-                            he[c] = aj[c] + bq[c] + rho * self.sca_rel[c];
+                        for (((hv, &x), &y), &w) in he.iter_mut().zip(aj).zip(bq).zip(&self.sca_rel[..cs]) {
+                            *hv = x + y + rho * w;
                         }
                     }
                 }
@@ -258,23 +259,21 @@ impl HybridConv {
                 gemm_seq(&mut h, &nrm, e, cv, sca_norm_t, true);
                 let mut g = vec![0.0f32; e * cv];
                 gemm_seq(&mut g, &h, e, cs, gate_t, false);
+                sigmoid_bias_rows(&mut g, gate_b);
                 for qi in 0..nqc {
                     let osr = &mut os[qi * cs..(qi + 1) * cs];
                     let ovr = &mut ov[qi * 3 * cv..(qi + 1) * 3 * cv];
                     for t in 0..k {
                         let ed = qi * k + t;
                         let he = &h[ed * cs..(ed + 1) * cs];
-                        for c in 0..cs {
-                            osr[c] += leaky(he[c]);
+                        for (o, &x) in osr.iter_mut().zip(he) {
+                            *o += leaky(x);
                         }
-                        let ge = &mut g[ed * cv..(ed + 1) * cv];
-                        for c in 0..cv {
-                            ge[c] = sigmoid(ge[c] + gate_b[c]);
-                        }
+                        let ge = &g[ed * cv..(ed + 1) * cv];
                         let me = &m[ed * 3 * cv..(ed + 1) * 3 * cv];
-                        for kk in 0..3 {
-                            for c in 0..cv {
-                                ovr[kk * cv + c] += ge[c] * me[kk * cv + c];
+                        for (orow, mrow) in ovr.chunks_exact_mut(cv).zip(me.chunks_exact(cv)) {
+                            for ((o, &x), &gg) in orow.iter_mut().zip(mrow).zip(ge.iter()) {
+                                *o += gg * x;
                             }
                         }
                     }

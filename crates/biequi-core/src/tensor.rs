@@ -98,7 +98,38 @@ pub fn leaky(x: f32) -> f32 {
 /// Logistic sigmoid.
 #[inline]
 pub fn sigmoid(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
+    1.0 / (1.0 + exp_f32(-x))
+}
+
+/// `eˣ` in float32 without a libm call: branch-free range reduction `x = n·ln2 + r` and a degree-7
+/// polynomial, so loops over slices vectorise. Relative error < 2e-7 (≈ 2 ulp) on [−87, 88]; inputs
+/// are clamped to that range (so −∞ gives ~1e-38, not 0) and NaN propagates.
+#[inline(always)]
+pub fn exp_f32(x: f32) -> f32 {
+    const MAGIC: f32 = 12_582_912.0; // 1.5·2^23
+    let xc = x.clamp(-87.0, 88.0);
+    let n = (xc * std::f32::consts::LOG2_E + MAGIC) - MAGIC;
+    let r = (xc - n * 0.693_359_375) + n * 2.121_944_4e-4; // Cephes split of ln 2
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    let y = p * scale;
+    if x.is_nan() {
+        x
+    } else {
+        y
+    }
+}
+
+/// `x ← σ(x + b)` over rows of width `b.len()`.
+pub fn sigmoid_bias_rows(x: &mut [f32], b: &[f32]) {
+    for row in x.chunks_exact_mut(b.len()) {
+        for (v, &bb) in row.iter_mut().zip(b) {
+            *v = 1.0 / (1.0 + exp_f32(-(*v + bb)));
+        }
+    }
 }
 
 /// LayerNorm of one row in place (ε = 1e-5, biased variance), statistics accumulated in f64.
@@ -139,9 +170,10 @@ pub fn vn_rms(v: &mut [f32], c: usize, gamma: &[f32]) {
 /// Per-channel `‖v‖ₑ = sqrt(Σ v² + 1e-8)` of one point's `(3, C)` vectors into `out (C)`.
 #[inline]
 pub fn vn_norms_point(v: &[f32], c: usize, out: &mut [f32]) {
-    for ch in 0..c {
-        let (a, b, d) = (v[ch], v[c + ch], v[2 * c + ch]);
-        out[ch] = (a * a + b * b + d * d + 1e-8).sqrt();
+    let (x, rest) = v[..3 * c].split_at(c);
+    let (y, z) = rest.split_at(c);
+    for (((o, &a), &b), &d) in out[..c].iter_mut().zip(x).zip(y).zip(z) {
+        *o = (a * a + b * b + d * d + 1e-8).sqrt();
     }
 }
 
@@ -176,11 +208,10 @@ pub fn vectors_from_nc3(v: &[f32], c: usize) -> Vec<f32> {
 /// Softmax of one row in place (max-subtracted, sum in f32 sequentially).
 pub fn softmax_row(x: &mut [f32]) {
     let m = x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let mut s = 0.0f32;
     for v in x.iter_mut() {
-        *v = (*v - m).exp();
-        s += *v;
+        *v = exp_f32(*v - m);
     }
+    let s: f32 = x.iter().sum();
     let inv = 1.0 / s;
     for v in x.iter_mut() {
         *v *= inv;
@@ -211,8 +242,10 @@ pub fn sincos_f32(x: f32) -> (f32, f32) {
     use std::f64::consts::FRAC_2_PI;
     const PIO2_HI: f64 = 1.570_796_326_794_896_6;
     const PIO2_LO: f64 = 6.123_233_995_736_766e-17;
+    // Round to nearest with the 1.5·2^52 trick (exact for |x| < 2^50; libm's `round` is a call).
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
     let x = x as f64;
-    let q = (x * FRAC_2_PI).round();
+    let q = (x * FRAC_2_PI + MAGIC) - MAGIC;
     let r = (x - q * PIO2_HI) - q * PIO2_LO;
     let r2 = r * r;
     // Taylor series to degree 17/16 on |r| ≤ π/4: truncation error < 1e-17.
@@ -232,13 +265,9 @@ pub fn sincos_f32(x: f32) -> (f32, f32) {
                         + r2 * (-1.0 / 3_628_800.0
                             + r2 * (1.0 / 479_001_600.0
                                 + r2 * (-1.0 / 87_178_291_200.0 + r2 * (1.0 / 20_922_789_888_000.0))))))));
-    let qi = (q as i64) & 3;
-    let (sn, cs) = match qi {
-        0 => (s, c),
-        1 => (c, -s),
-        2 => (-s, -c),
-        _ => (-c, s),
-    };
+    let qi = q as i64;
+    let (sn, cs) = if qi & 1 == 0 { (s, c) } else { (c, -s) };
+    let (sn, cs) = if qi & 2 == 0 { (sn, cs) } else { (-sn, -cs) };
     (sn as f32, cs as f32)
 }
 
@@ -286,6 +315,19 @@ mod tests {
             let one = pool.install(|| matmul_nn(&a, m, k, &b, n));
             assert_eq!(one, fast);
         }
+    }
+
+    #[test]
+    fn exp_is_accurate() {
+        let mut worst = 0.0f64;
+        for i in 0..400_000 {
+            let x = -87.0 + i as f32 * (175.0 / 400_000.0);
+            let e = (x as f64).exp();
+            worst = worst.max(((exp_f32(x) as f64) - e).abs() / e);
+        }
+        assert!(worst < 3e-7, "worst relative error {worst}");
+        assert!(exp_f32(f32::NAN).is_nan() && exp_f32(f32::NEG_INFINITY) >= 0.0);
+        assert!((sigmoid(0.0) - 0.5).abs() < 1e-7 && sigmoid(-200.0) >= 0.0 && sigmoid(200.0) <= 1.0);
     }
 
     #[test]

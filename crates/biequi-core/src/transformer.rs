@@ -15,6 +15,9 @@ type R<T> = Result<T, WeightsError>;
 /// Rows of the geometric embedding computed per task.
 const GEO_ROWS: usize = 4;
 
+/// Intervals of the tabulated angular embedding over α ∈ [0, 180/σ_a].
+pub const ANGLE_TABLE_INTERVALS: usize = 1 << 15;
+
 /// The geometric structure embedding `r_ij` (§5.2): `transformer.geo`.
 #[derive(Debug, Clone)]
 pub struct GeoEmbedding {
@@ -25,6 +28,7 @@ pub struct GeoEmbedding {
     sigma_a: f64,
     angle_k: usize,
     omega: Vec<f32>,
+    angle_table: std::sync::OnceLock<Vec<f32>>,
 }
 
 impl GeoEmbedding {
@@ -40,6 +44,7 @@ impl GeoEmbedding {
             sigma_a: cfg.sigma_a,
             angle_k: cfg.angle_k,
             omega,
+            angle_table: std::sync::OnceLock::new(),
         })
     }
 
@@ -56,6 +61,24 @@ impl GeoEmbedding {
             out[2 * t] = s;
             out[2 * t + 1] = c;
         }
+    }
+
+    /// `angle_proj(S(α)) + bias` tabulated at `ANGLE_TABLE_INTERVALS + 1` equally spaced α in
+    /// `[0, 180/σ_a]` (built once per model). Linear interpolation in it differs from the formula by
+    /// at most `h²/8 · max|f''|` ≤ 2e-8 · ‖angle_proj‖ (h = 3.7e-4, ω ≤ 1), far below float32 rounding,
+    /// and replaces a d_g × d_g product and d_g/2 sin/cos per (i, j, m) by 2·d_g flops.
+    pub fn angle_table(&self) -> &[f32] {
+        self.angle_table.get_or_init(|| {
+            let dg = self.dg;
+            let n = ANGLE_TABLE_INTERVALS + 1;
+            let amax = 180.0 / self.sigma_a;
+            let mut s = vec![0.0f32; n * dg];
+            for k in 0..n {
+                let a = (k as f64 * amax / ANGLE_TABLE_INTERVALS as f64) as f32;
+                self.sinusoid(a, &mut s[k * dg..(k + 1) * dg]);
+            }
+            self.angle_proj.forward(&s, n)
+        })
     }
 
     /// The angular anchors of every superpoint: its `k_a = min(angle_k, N−1)` nearest others.
@@ -84,15 +107,14 @@ impl GeoEmbedding {
         let ka = anchors.first().map_or(0, Vec::len);
         let mut out = vec![0.0f32; n * n * dg];
         let wd = faer::MatRef::from_row_major_slice(&self.dist_proj.weight, dg, dg).transpose();
-        let wa = faer::MatRef::from_row_major_slice(&self.angle_proj.weight, dg, dg).transpose();
         let bd = self.dist_proj.bias.as_deref().unwrap_or(&[]);
-        let ba = self.angle_proj.bias.as_deref().unwrap_or(&[]);
         let inv_sa = 180.0 / std::f64::consts::PI / self.sigma_a;
+        let table = if ka > 0 { self.angle_table() } else { &[][..] };
+        let tscale = ANGLE_TABLE_INTERVALS as f64 / (180.0 / self.sigma_a);
         out.par_chunks_mut(GEO_ROWS * n * dg).enumerate().for_each(|(ci, blk)| {
             let rows = blk.len() / (n * dg);
             let mut sbuf = vec![0.0f32; n * dg];
-            let mut abuf = vec![0.0f32; ka * n * dg];
-            let mut aproj = vec![0.0f32; ka * n * dg];
+            let mut amax = vec![0.0f32; dg];
             for ri in 0..rows {
                 let i = ci * GEO_ROWS + ri;
                 let dst = &mut blk[ri * n * dg..(ri + 1) * n * dg];
@@ -109,29 +131,35 @@ impl GeoEmbedding {
                 if ka == 0 {
                     continue;
                 }
-                for (mi, &m) in anchors[i].iter().enumerate() {
-                    let a = [x[m][0] - x[i][0], x[m][1] - x[i][1], x[m][2] - x[i][2]];
-                    for j in 0..n {
-                        let b = [x[j][0] - x[i][0], x[j][1] - x[i][1], x[j][2] - x[i][2]];
-                        let cr = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
-                        let sn = (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
-                        let cs = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-                        // j = i gives b = 0: the dot is a sum of signed zeros. Its sign must not pick
+                for j in 0..n {
+                    amax.fill(f32::NEG_INFINITY);
+                    let bj = [x[j][0] - x[i][0], x[j][1] - x[i][1], x[j][2] - x[i][2]];
+                    for &m in &anchors[i] {
+                        let a = [x[m][0] - x[i][0], x[m][1] - x[i][1], x[m][2] - x[i][2]];
+                        let b = bj;
+                        // j = i gives b = 0: the dot is a sum of signed zeros whose sign must not pick
                         // atan2(0, −0) = π; the reference (a reduction starting from +0) gives 0, and 0
                         // keeps the diagonal invariant under rotations (which flip the zeros' signs).
-                        let ang = if j == i { 0.0 } else { (sn.atan2(cs) * inv_sa) as f32 };
-                        self.sinusoid(ang, &mut abuf[(mi * n + j) * dg..(mi * n + j + 1) * dg]);
-                    }
-                }
-                gemm_seq(&mut aproj, &abuf, ka * n, dg, wa, false);
-                for j in 0..n {
-                    let d = &mut dst[j * dg..(j + 1) * dg];
-                    for c in 0..dg {
-                        let mut mx = f32::NEG_INFINITY;
-                        for mi in 0..ka {
-                            mx = mx.max(aproj[(mi * n + j) * dg + c] + ba[c]);
+                        let ang = if j == i {
+                            0.0
+                        } else {
+                            let cr = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+                            let sn = (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
+                            let cs = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+                            sn.atan2(cs) * inv_sa
+                        };
+                        let pos = (ang * tscale).clamp(0.0, ANGLE_TABLE_INTERVALS as f64);
+                        let k = (pos as usize).min(ANGLE_TABLE_INTERVALS - 1);
+                        let f = (pos - k as f64) as f32;
+                        let t0 = &table[k * dg..(k + 1) * dg];
+                        let t1 = &table[(k + 1) * dg..(k + 2) * dg];
+                        for c in 0..dg {
+                            let v = t0[c] + f * (t1[c] - t0[c]);
+                            amax[c] = amax[c].max(v);
                         }
-                        d[c] += mx;
+                    }
+                    for (d, v) in dst[j * dg..(j + 1) * dg].iter_mut().zip(&amax) {
+                        *d += *v;
                     }
                 }
             }
@@ -628,5 +656,55 @@ impl Transformer {
             t.blocks = blocks;
         }
         (out.0, out.1, [t_geo, t1.elapsed().as_secs_f64()])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::weights::{SplitMix64, VarStore};
+
+    /// The literal §5.2 formula (d_g×d_g products of exact sinusoids), the oracle of the tabulated path.
+    fn geo_naive(g: &GeoEmbedding, x: &[Point]) -> Vec<f32> {
+        let (n, dg) = (x.len(), g.dg);
+        let anchors = g.anchors(x);
+        let mut out = vec![0.0f32; n * n * dg];
+        let mut s = vec![0.0f32; dg];
+        for i in 0..n {
+            for j in 0..n {
+                g.sinusoid((dist2(&x[i], &x[j]).sqrt() / g.sigma_d) as f32, &mut s);
+                let mut r = g.dist_proj.forward(&s, 1);
+                let mut best = vec![f32::NEG_INFINITY; dg];
+                for &m in &anchors[i] {
+                    let a = nalgebra::Vector3::from(x[m]) - nalgebra::Vector3::from(x[i]);
+                    let b = nalgebra::Vector3::from(x[j]) - nalgebra::Vector3::from(x[i]);
+                    let ang = if i == j { 0.0 } else { a.cross(&b).norm().atan2(a.dot(&b)).to_degrees() / g.sigma_a };
+                    g.sinusoid(ang as f32, &mut s);
+                    for (bb, v) in best.iter_mut().zip(g.angle_proj.forward(&s, 1)) {
+                        *bb = bb.max(v);
+                    }
+                }
+                if !anchors[i].is_empty() {
+                    for (a, b) in r.iter_mut().zip(&best) {
+                        *a += *b;
+                    }
+                }
+                out[(i * n + j) * dg..(i * n + j + 1) * dg].copy_from_slice(&r);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn geo_embedding_matches_formula() {
+        let cfg = ModelConfig::small();
+        let store = VarStore::random(9);
+        let g = GeoEmbedding::new(store.root().pp("geo"), &cfg).unwrap();
+        let mut r = SplitMix64::new(4);
+        let x: Vec<Point> = (0..40).map(|_| [r.uniform() * 3.0, r.uniform() * 3.0, r.uniform()]).collect();
+        let fast = g.forward(&x);
+        let slow = geo_naive(&g, &x);
+        let worst = fast.iter().zip(&slow).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst < 2e-5, "worst {worst}");
     }
 }
