@@ -72,6 +72,9 @@ pub struct EvalArgs {
     /// Inlier-ratio radius, input units (default 0.1 m, scaled with --voxel-size).
     #[arg(long, value_name = "M")]
     inlier_radius: Option<f64>,
+    /// Also score consecutive pairs (j = i + 1), which the official protocol leaves out.
+    #[arg(long)]
+    all_pairs: bool,
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
@@ -200,13 +203,13 @@ struct Pair {
     info: [[f64; 6]; 6],
 }
 
-/// The scored pairs of one scene (j − i > 1, with a gt.info record).
-fn scene_pairs(bench_dir: &Path) -> anyhow::Result<Vec<Pair>> {
+/// The scored pairs of one scene (j − i > 1 unless `all`, with a gt.info record).
+fn scene_pairs(bench_dir: &Path, all: bool) -> anyhow::Result<Vec<Pair>> {
     let log = biequi_io::benchmark::read_gt_log(bench_dir.join("gt.log"))?;
     let info = biequi_io::benchmark::read_gt_info(bench_dir.join("gt.info"))?;
     let info: HashMap<(usize, usize), [[f64; 6]; 6]> = info.into_iter().map(|r| ((r.i, r.j), r.m)).collect();
     let mut out = Vec::new();
-    for r in log.into_iter().filter(|r| r.j > r.i + 1) {
+    for r in log.into_iter().filter(|r| all || r.j > r.i + 1) {
         let m = *info.get(&(r.i, r.j)).ok_or_else(|| {
             input_error(format!("{}: no record for pair {} {}", bench_dir.join("gt.info").display(), r.i, r.j))
         })?;
@@ -265,12 +268,16 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let mut per_scene: Vec<(String, Vec<Pair>)> = Vec::new();
     let mut total = 0;
     for s in &scenes {
-        let mut p = scene_pairs(&bench_root.join(s))?;
+        let mut p = scene_pairs(&bench_root.join(s), a.all_pairs)?;
         if let Some(l) = a.limit {
             p.truncate(l.saturating_sub(total));
         }
         total += p.len();
         per_scene.push((s.clone(), p));
+    }
+    if total == 0 {
+        let hint = if a.all_pairs { "" } else { " with j − i > 1 (consecutive pairs do not count; --all-pairs scores them)" };
+        return Err(input_error(format!("{}: no pair to score{hint}", bench_root.display())));
     }
     let mut csv = match &a.csv {
         Some(f) => {

@@ -261,6 +261,15 @@ fn eval_input_errors() {
     std::fs::remove_file(d.path().join("fragments/scene-a/cloud_bin_2.ply")).unwrap();
     input_error(&biequi(&["eval", s(d.path()), "--weights", s(&w)]), &["cloud_bin_2.ply"]);
     input_error(&biequi(&["eval", s(d.path()), "--weights", s(&w), "--scene", "nope"]), &["no scene nope"]);
+    // only the consecutive pair 0-1 left: nothing to score unless --all-pairs
+    let b = d.path().join("benchmarks/3DMatch/scene-a/gt.log");
+    let log = std::fs::read_to_string(&b).unwrap();
+    std::fs::write(&b, log.lines().take(5).collect::<Vec<_>>().join("\n")).unwrap();
+    input_error(&biequi(&["eval", s(d.path()), "--weights", s(&w)]), &["no pair to score", "--all-pairs"]);
+    let o = biequi(&["eval", s(d.path()), "--weights", s(&w), "--all-pairs", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["overall"]["pairs"], 1);
 }
 
 #[test]
