@@ -186,6 +186,10 @@ fn bad_weight_files() {
     t4.insert("transformer.blocks.7.extra.weight".into(), t["fine.dustbin"].clone());
     assert!(matches!(err(ModelWeights::serialize_raw(&t4, meta(&cfg))),
         WeightsError::UnusedTensors { names } if names == vec!["transformer.blocks.7.extra.weight".to_string()]));
+    // NaN weight
+    let mut t5 = t.clone();
+    t5.get_mut("fine.gram.bias").unwrap().data[0] = f32::NAN;
+    assert!(matches!(err(ModelWeights::serialize_raw(&t5, meta(&cfg))), WeightsError::NonFiniteTensor { name } if name == "fine.gram.bias"));
     // missing file
     assert!(matches!(Registrar::from_file("/nonexistent/model.safetensors"), Err(Error::Io(_))));
 }

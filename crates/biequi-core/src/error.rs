@@ -88,6 +88,12 @@ pub enum WeightsError {
         /// Dtype found in the file.
         got: String,
     },
+    /// A tensor holds NaN or ±∞.
+    #[error("tensor `{name}` holds a non-finite value")]
+    NonFiniteTensor {
+        /// Full weight name.
+        name: String,
+    },
     /// The file holds tensors the model never reads (export drift).
     #[error("weight file holds {} tensor(s) the model never uses: {names:?}", names.len())]
     UnusedTensors {

@@ -103,24 +103,23 @@ pub fn sigmoid(x: f32) -> f32 {
 
 /// `eˣ` in float32 without a libm call: branch-free range reduction `x = n·ln2 + r` and a degree-7
 /// polynomial, so loops over slices vectorise. Relative error < 2e-7 (≈ 2 ulp) on [−87, 88]; inputs
-/// are clamped to that range (so −∞ gives ~1e-38, not 0) and NaN propagates.
+/// are clamped to that range (so −∞ gives ~1.6e-38, not 0; NaN gives a finite value: the network never
+/// produces NaN from finite weights and inputs, which the loaders and `Registrar` check).
 #[inline(always)]
 pub fn exp_f32(x: f32) -> f32 {
-    const MAGIC: f32 = 12_582_912.0; // 1.5·2^23
-    let xc = x.clamp(-87.0, 88.0);
-    let n = (xc * std::f32::consts::LOG2_E + MAGIC) - MAGIC;
+    const MAGIC: f32 = 12_582_912.0; // 1.5·2^23: adding it rounds to an integer held in the low bits
+    let xc = x.max(-87.0).min(88.0);
+    let t = xc * std::f32::consts::LOG2_E + MAGIC;
+    let n = t - MAGIC;
+    // n as an integer straight from the bit pattern (no float→int conversion, so the loop vectorises)
+    let ni = t.to_bits().wrapping_sub(MAGIC.to_bits());
     let r = (xc - n * 0.693_359_375) + n * 2.121_944_4e-4; // Cephes split of ln 2
     let p = 1.0
         + r * (1.0
             + r * (0.5
                 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
-    let scale = f32::from_bits(((n as i32 + 127) as u32) << 23);
-    let y = p * scale;
-    if x.is_nan() {
-        x
-    } else {
-        y
-    }
+    let scale = f32::from_bits(ni.wrapping_add(127) << 23);
+    p * scale
 }
 
 /// `x ← σ(x + b)` over rows of width `b.len()`.
@@ -326,7 +325,15 @@ mod tests {
             worst = worst.max(((exp_f32(x) as f64) - e).abs() / e);
         }
         assert!(worst < 3e-7, "worst relative error {worst}");
-        assert!(exp_f32(f32::NAN).is_nan() && exp_f32(f32::NEG_INFINITY) >= 0.0);
+        let v: Vec<f32> = (0..1 << 20).map(|i| (i % 2000) as f32 * 0.01 - 10.0).collect();
+        let t = std::time::Instant::now();
+        let mut o = v.clone();
+        for x in o.iter_mut() {
+            *x = exp_f32(*x);
+        }
+        let s = o[12345];
+        eprintln!("exp_f32: {:.2} ns/value ({s})", t.elapsed().as_nanos() as f64 / v.len() as f64);
+        assert!(exp_f32(f32::NEG_INFINITY) >= 0.0 && exp_f32(f32::INFINITY).is_finite());
         assert!((sigmoid(0.0) - 0.5).abs() < 1e-7 && sigmoid(-200.0) >= 0.0 && sigmoid(200.0) <= 1.0);
     }
 

@@ -180,6 +180,9 @@ impl ModelWeights {
             }
             let data: Vec<f32> =
                 view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            if data.iter().any(|v| !v.is_finite()) {
+                return Err(WeightsError::NonFiniteTensor { name });
+            }
             map.insert(name, Tensor { shape: view.shape().to_vec(), data });
         }
         Ok(Self { config, name: md.get("name").cloned(), store: VarStore::from_tensors(map) })
