@@ -125,3 +125,21 @@ fn main() -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use anyhow::Context as _;
+
+    #[test]
+    fn exit_codes() {
+        let core = |e: biequi_core::Error| Err::<(), _>(e).context("registering a onto b").unwrap_err();
+        assert_eq!(exit_code(&core(biequi_core::Error::NoCorrespondences { found: 2 })), 1);
+        assert_eq!(exit_code(&core(biequi_core::Error::EmptyCloud { cloud: biequi_core::Cloud::Source })), 2);
+        assert_eq!(exit_code(&core(biequi_core::Error::InvalidOptions("x".into()))), 2);
+        assert_eq!(exit_code(&input_error("bad")), 2);
+        let io = biequi_io::IoError::UnknownFormat { path: "a.bin".into() };
+        assert_eq!(exit_code(&anyhow::Error::from(io).context("reading")), 2);
+        assert_eq!(exit_code(&anyhow::anyhow!("something else")), 1);
+    }
+}
