@@ -42,9 +42,7 @@ impl Bvh {
         let mut t_best = t_max;
         let mut stack = [0u32; 64];
         let mut sp = 0usize;
-        if self.nodes[0].bounds.hit(&ray.o, &inv_d, t_best).is_none() {
-            return None;
-        }
+        self.nodes[0].bounds.hit(&ray.o, &inv_d, t_best)?;
         stack[sp] = 0;
         sp += 1;
         while sp > 0 {

@@ -275,7 +275,9 @@ pub fn render_frame(
                     continue;
                 }
                 let zn = z_true[jj as usize * nu + ii as usize];
-                if !((zn - z).abs() <= thr) {
+                // An infinite neighbour (no hit) counts as a jump.
+                let near = (zn - z).abs() <= thr;
+                if !near {
                     edge = true;
                     break;
                 }

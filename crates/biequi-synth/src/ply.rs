@@ -54,6 +54,9 @@ fn decode(t: &str, b: &[u8], little: bool) -> f64 {
     }
 }
 
+/// Vertices and triangles (indices into the vertices).
+pub type Mesh = (Vec<[f32; 3]>, Vec<[u32; 3]>);
+
 /// Reads the x, y, z of every vertex.
 pub fn read_ply(path: &Path) -> Result<Vec<[f32; 3]>, SynthError> {
     read_ply_impl(path, false).map(|(v, _)| v)
@@ -61,11 +64,11 @@ pub fn read_ply(path: &Path) -> Result<Vec<[f32; 3]>, SynthError> {
 
 /// Reads a triangle mesh: vertices and faces (polygons are split into fans). Faces are read from binary
 /// files whose `face` element follows the vertices with one `list` property of vertex indices.
-pub fn read_ply_mesh(path: &Path) -> Result<(Vec<[f32; 3]>, Vec<[u32; 3]>), SynthError> {
+pub fn read_ply_mesh(path: &Path) -> Result<Mesh, SynthError> {
     read_ply_impl(path, true)
 }
 
-fn read_ply_impl(path: &Path, want_faces: bool) -> Result<(Vec<[f32; 3]>, Vec<[u32; 3]>), SynthError> {
+fn read_ply_impl(path: &Path, want_faces: bool) -> Result<Mesh, SynthError> {
     let bad = |msg: String| SynthError::Ply { path: path.to_path_buf(), msg };
     let file = std::fs::File::open(path).map_err(|e| SynthError::io(path, e))?;
     let mut rd = BufReader::new(file);

@@ -19,7 +19,7 @@ pub fn mix64(mut z: u64) -> u64 {
 
 /// Seed of an independent stream `(parent, tag)`, e.g. one per fragment of a scene.
 pub fn child_seed(parent: u64, tag: u64) -> u64 {
-    mix64(mix64(parent ^ 0x5EED_0F_B1E0_u64).wrapping_add(tag.wrapping_mul(0x9E37_79B9_7F4A_7C15)))
+    mix64(mix64(parent ^ 0x005E_ED0F_B1E0_u64).wrapping_add(tag.wrapping_mul(0x9E37_79B9_7F4A_7C15)))
 }
 
 impl SplitMix64 {

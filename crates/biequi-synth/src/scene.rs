@@ -591,6 +591,7 @@ impl<'r> Builder<'r> {
         }
     }
 
+    #[allow(clippy::too_many_arguments)]
     fn add_span(&mut self, rect: usize, along: usize, face: f64, inward_sign: f64, lo: f64, hi: f64, max_height: f64) {
         if hi - lo < 0.4 || max_height < 0.3 {
             return;
