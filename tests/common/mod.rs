@@ -4,6 +4,7 @@
 use biequi::{Rigid, SplitMix64};
 use biequi::nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
+#[allow(unused_imports)]
 pub use biequi::synthetic::{crop, room, room_pair, room_pair_radius};
 
 /// Apply a rigid transform to a cloud.

@@ -112,6 +112,16 @@ fn main() {
         (Ok(a), Ok(b)) => pairs.push(("3DMatch redkitchen 0←6".into(), a, b)),
         _ => println!("(shared redkitchen pair not found at {}; skipped)", frag.display()),
     }
+    if let Ok(dir) = std::env::var("BIEQUI_DUMP") {
+        // the model and the pairs as raw little-endian f64 (N×3), for a side-by-side run of the reference
+        std::fs::write(format!("{dir}/model_{cfg_name}.safetensors"), ModelWeights::random(&cfg, 1)).unwrap();
+        for (i, (_, x, y)) in pairs.iter().enumerate() {
+            let raw = |p: &[[f64; 3]]| p.iter().flatten().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>();
+            std::fs::write(format!("{dir}/pair{i}_ref.f64"), raw(x)).unwrap();
+            std::fs::write(format!("{dir}/pair{i}_src.f64"), raw(y)).unwrap();
+        }
+        println!("wrote model and {} pair(s) to {dir}", pairs.len());
+    }
     println!("config {cfg_name}, {threads} thread(s), median of {reps} runs, milliseconds");
     println!("| pair                         | prepare | subsam |    knn | backbn |    geo | transf | coarse | patch  |   fine |    lgr |   total |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");

@@ -239,7 +239,7 @@ pub fn dot(a: &[f32], b: &[f32]) -> f32 {
 #[inline]
 pub fn sincos_f32(x: f32) -> (f32, f32) {
     use std::f64::consts::FRAC_2_PI;
-    const PIO2_HI: f64 = 1.570_796_326_794_896_6;
+    const PIO2_HI: f64 = std::f64::consts::FRAC_PI_2;
     const PIO2_LO: f64 = 6.123_233_995_736_766e-17;
     // Round to nearest with the 1.5·2^52 trick (exact for |x| < 2^50; libm's `round` is a call).
     const MAGIC: f64 = 6_755_399_441_055_744.0;
