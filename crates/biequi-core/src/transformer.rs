@@ -15,8 +15,9 @@ type R<T> = Result<T, WeightsError>;
 /// Rows of the geometric embedding computed per task.
 const GEO_ROWS: usize = 4;
 
-/// Intervals of the tabulated angular embedding over α ∈ [0, 180/σ_a].
-pub const ANGLE_TABLE_INTERVALS: usize = 1 << 15;
+/// Intervals of the tabulated angular embedding over α ∈ [0, 180/σ_a] (cubic Hermite; small enough
+/// to stay in L2 cache: 2 × 2049 × d_g floats).
+pub const ANGLE_TABLE_INTERVALS: usize = 1 << 11;
 
 /// The geometric structure embedding `r_ij` (§5.2): `transformer.geo`.
 #[derive(Debug, Clone)]
@@ -63,21 +64,31 @@ impl GeoEmbedding {
         }
     }
 
-    /// `angle_proj(S(α)) + bias` tabulated at `ANGLE_TABLE_INTERVALS + 1` equally spaced α in
-    /// `[0, 180/σ_a]` (built once per model). Linear interpolation in it differs from the formula by
-    /// at most `h²/8 · max|f''|` ≤ 2e-8 · ‖angle_proj‖ (h = 3.7e-4, ω ≤ 1), far below float32 rounding,
-    /// and replaces a d_g × d_g product and d_g/2 sin/cos per (i, j, m) by 2·d_g flops.
+    /// `angle_proj(S(α)) + bias` and its derivative `angle_proj(S'(α))`, tabulated at
+    /// `ANGLE_TABLE_INTERVALS + 1` equally spaced α in `[0, 180/σ_a]` (built once per model; values
+    /// rows first, then derivative rows). Cubic Hermite interpolation in it differs from the formula by
+    /// at most `h⁴/384 · max|f⁗| · ‖angle_proj‖` ≈ 3e-12·‖angle_proj‖ (h = 5.9e-3, ω ≤ 1), far below
+    /// float32 rounding, and replaces a d_g × d_g product and d_g/2 sin/cos per (i, j, m) by 4·d_g flops.
     pub fn angle_table(&self) -> &[f32] {
         self.angle_table.get_or_init(|| {
             let dg = self.dg;
             let n = ANGLE_TABLE_INTERVALS + 1;
             let amax = 180.0 / self.sigma_a;
             let mut s = vec![0.0f32; n * dg];
+            let mut ds = vec![0.0f32; n * dg];
             for k in 0..n {
-                let a = (k as f64 * amax / ANGLE_TABLE_INTERVALS as f64) as f32;
-                self.sinusoid(a, &mut s[k * dg..(k + 1) * dg]);
+                let a = k as f64 * amax / ANGLE_TABLE_INTERVALS as f64;
+                for (t, &w) in self.omega.iter().enumerate() {
+                    let (sn, cs) = ((w as f64) * a).sin_cos();
+                    s[k * dg + 2 * t] = sn as f32;
+                    s[k * dg + 2 * t + 1] = cs as f32;
+                    ds[k * dg + 2 * t] = (w as f64 * cs) as f32;
+                    ds[k * dg + 2 * t + 1] = (-(w as f64) * sn) as f32;
+                }
             }
-            self.angle_proj.forward(&s, n)
+            let mut out = self.angle_proj.forward(&s, n);
+            out.extend(matmul_nt(&ds, n, dg, &self.angle_proj.weight, dg));
+            out
         })
     }
 
@@ -111,6 +122,8 @@ impl GeoEmbedding {
         let inv_sa = 180.0 / std::f64::consts::PI / self.sigma_a;
         let table = if ka > 0 { self.angle_table() } else { &[][..] };
         let tscale = ANGLE_TABLE_INTERVALS as f64 / (180.0 / self.sigma_a);
+        let hstep = ((180.0 / self.sigma_a) / ANGLE_TABLE_INTERVALS as f64) as f32;
+        let dstart = (ANGLE_TABLE_INTERVALS + 1) * dg;
         out.par_chunks_mut(GEO_ROWS * n * dg).enumerate().for_each(|(ci, blk)| {
             let rows = blk.len() / (n * dg);
             let mut sbuf = vec![0.0f32; n * dg];
@@ -150,12 +163,22 @@ impl GeoEmbedding {
                         };
                         let pos = (ang * tscale).clamp(0.0, ANGLE_TABLE_INTERVALS as f64);
                         let k = (pos as usize).min(ANGLE_TABLE_INTERVALS - 1);
-                        let f = (pos - k as f64) as f32;
-                        let t0 = &table[k * dg..(k + 1) * dg];
-                        let t1 = &table[(k + 1) * dg..(k + 2) * dg];
-                        for c in 0..dg {
-                            let v = t0[c] + f * (t1[c] - t0[c]);
-                            amax[c] = amax[c].max(v);
+                        let t = (pos - k as f64) as f32;
+                        // cubic Hermite basis on [α_k, α_k+1]
+                        let (t2, t3) = (t * t, t * t * t);
+                        let h00 = 2.0 * t3 - 3.0 * t2 + 1.0;
+                        let h10 = (t3 - 2.0 * t2 + t) * hstep;
+                        let h01 = -2.0 * t3 + 3.0 * t2;
+                        let h11 = (t3 - t2) * hstep;
+                        let v0 = &table[k * dg..(k + 1) * dg];
+                        let v1 = &table[(k + 1) * dg..(k + 2) * dg];
+                        let d0 = &table[dstart + k * dg..dstart + (k + 1) * dg];
+                        let d1 = &table[dstart + (k + 1) * dg..dstart + (k + 2) * dg];
+                        for ((((mx, &a0), &a1), &b0), &b1) in amax.iter_mut().zip(v0).zip(v1).zip(d0).zip(d1) {
+                            let v = h00 * a0 + h10 * b0 + h01 * a1 + h11 * b1;
+                            if v > *mx {
+                                *mx = v;
+                            }
                         }
                     }
                     for (d, v) in dst[j * dg..(j + 1) * dg].iter_mut().zip(&amax) {
