@@ -69,6 +69,8 @@ def main(argv=None):
     p.add_argument("--data", required=True, help="training dataset root (3DMatch layout)")
     p.add_argument("--val-data", help="validation dataset root (3DMatch layout)")
     p.add_argument("--val-pairs", type=int, default=24, help="validation pairs evaluated each epoch")
+    p.add_argument("--val-every", type=int, default=0,
+                   help="also validate and export every N steps (0: at the end of each epoch only)")
     p.add_argument("--val-point-limit", type=int, default=20000, help="cap per validation cloud (3DMatch size)")
     p.add_argument("--run", required=True, help="run directory for checkpoints and logs (outside the repo)")
     p.add_argument("--config", choices=sorted(CONFIGS), default="small")
@@ -126,6 +128,23 @@ def main(argv=None):
         atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "state": state,
                      "rng": torch.random.get_rng_state(), "config": config.to_json(), "args": vars(args)}, ckpt)
 
+    def evaluate_and_export(epoch, running):
+        """Validation recall, `best.safetensors` when it is the best so far, `last.safetensors` always."""
+        record = {"epoch": epoch, "step": state["step"], "wall_s": state["wall_s"]}
+        if val_pairs:
+            record.update(validate(model, val_pairs, val_cache))
+            score = record["val_rr"]
+        else:
+            score = -running[0] if running else 0.0
+        training = json.dumps({**record, "args": vars(args)})
+        if score >= state["best_rr"]:
+            state["best_rr"] = score
+            save_model(model, run / "best.safetensors", name=f"biequi-{args.config}", training=training)
+        save_model(model, run / "last.safetensors", name=f"biequi-{args.config}", training=training)
+        log.write(json.dumps(record) + "\n")
+        log.flush()
+        print(json.dumps(record), file=sys.stderr)
+
     model.train()
     steps_here = 0
     while state["epoch"] < args.epochs:
@@ -166,6 +185,8 @@ def main(argv=None):
             if hasattr(bar, "set_postfix"):
                 bar.set_postfix(loss=f"{running[0]:.3f}", coarse=f"{running[1]:.3f}", fine=f"{running[2]:.3f}")
             steps_here += 1
+            if args.val_every and state["step"] % args.val_every == 0 and state["position"] < len(pairs):
+                evaluate_and_export(epoch, running)
             if state["step"] % args.checkpoint_every == 0 or steps_here == args.stop_after:
                 log.flush()
                 save_checkpoint()
@@ -174,23 +195,8 @@ def main(argv=None):
                 return
         state["epoch"] = epoch + 1
         state["position"] = 0
-        record = {"epoch": epoch, "step": state["step"], "wall_s": state["wall_s"]}
-        if val_pairs:
-            record.update(validate(model, val_pairs, val_cache))
-            score = record["val_rr"]
-        else:
-            score = -running[0] if running else 0.0
-        if score >= state["best_rr"]:
-            state["best_rr"] = score
-            save_model(model, run / "best.safetensors", name=f"biequi-{args.config}",
-                       training=json.dumps({"epoch": epoch, "step": state["step"], **record, "args": vars(args)}))
-        save_model(model, run / "last.safetensors", name=f"biequi-{args.config}",
-                   training=json.dumps({"epoch": epoch, "step": state["step"], "args": vars(args)}))
-        log.write(json.dumps(record) + "\n")
-        log.flush()
-        print(json.dumps(record), file=sys.stderr)
+        evaluate_and_export(epoch, running)
         save_checkpoint()
-
 
 if __name__ == "__main__":
     main()

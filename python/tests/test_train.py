@@ -32,7 +32,7 @@ def test_dataset_reading(dataset):
 
 def run(dataset, out, *extra):
     train.main(["--data", str(dataset), "--run", str(out), "--config", "tiny", "--epochs", "2",
-                "--threads", "1", "--point-limit", "1000", *extra])
+                "--threads", "1", "--point-limit", "1000", "--val-every", "3", *extra])
 
 
 def test_resume_is_exact(dataset, tmp_path):
