@@ -104,6 +104,10 @@ fn main() {
     let cfg_name = args.get(1).map(String::as_str).unwrap_or("small");
     let reps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5);
     let threads: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(2);
+    if std::env::var("BIEQUI_SCALAR").is_ok_and(|v| v == "1") {
+        biequi_core::tensor::set_scalar_only(true);
+        println!("(BIEQUI_SCALAR=1: baseline code paths only)");
+    }
     let cfg = ModelConfig::by_name(cfg_name).expect("config: small, tiny or paper");
     let reg = Registrar::new(&ModelWeights::random(&cfg, 1)).expect("random model");
     let opts = RegisterOptions::default().with_threads(threads);

@@ -8,7 +8,7 @@ use crate::error::WeightsError;
 use crate::geometry::{Knn, Point};
 use crate::tensor::{
     add_bias, gemm_seq, layer_norm, layer_norm_row, leaky, matmul_nt, sigmoid, sigmoid_bias_rows, vn_norms_point, vn_rms,
-    vn_rms_point,
+    vn_rms_point, use_avx2,
 };
 use crate::weights::{Init, Vb};
 
@@ -140,6 +140,21 @@ impl VnRms {
 /// Queries per independently processed edge chunk in [`HybridConv`].
 const QUERY_CHUNK: usize = 32;
 
+
+/// Borrowed inputs of one [`HybridConv`] edge chunk.
+struct EdgeCtx<'a> {
+    qpos: &'a [Point],
+    spos: &'a [Point],
+    knn: &'a Knn,
+    a: &'a [f32],
+    b: &'a [f32],
+    am: Option<&'a [f32]>,
+    bm: Option<&'a [f32]>,
+    sca_norm_t: faer::MatRef<'a, f32>,
+    gate_t: faer::MatRef<'a, f32>,
+    gate_b: &'a [f32],
+}
+
 /// `HybridConv` (§4.1): neighbourhood aggregation of scalars and Vector-Neuron vectors.
 #[derive(Debug, Clone)]
 pub struct HybridConv {
@@ -200,95 +215,117 @@ impl HybridConv {
         let (cs, cv) = (self.cs, self.cv);
         // Hoisted per-node linear maps (exact: the maps are linear in the gathered features).
         let a = self.sca_nbr.forward(&sup.s, ns); // (Ns, cs)
-        let mut b = self.sca_ctr.forward(&ctr.s, nq); // (Nq, cs) incl. bias
+        let b = self.sca_ctr.forward(&ctr.s, nq); // (Nq, cs) incl. bias
         let am = self.vec_nbr.as_ref().map(|l| l.forward_vec(&sup.v, ns)); // (Ns, 3, cv)
         let bm = self.vec_ctr.as_ref().map(|l| l.forward_vec(&ctr.v, nq)); // (Nq, 3, cv)
-        let k = knn.k;
-        let inv_k = 1.0 / k as f32;
-        let inv_r = 1.0 / self.radius;
         let mut out_s = vec![0.0f32; nq * cs];
         let mut out_v = vec![0.0f32; nq * 3 * cv];
-        let b = &mut b;
+        let b = &b[..];
         let sca_norm_t = faer::MatRef::from_row_major_slice(&self.sca_norm.weight, cs, cv).transpose();
         let gate_t = faer::MatRef::from_row_major_slice(&self.gate.weight, cv, cs).transpose();
         let gate_b: &[f32] = self.gate.bias.as_deref().unwrap_or(&[]);
         out_s.par_chunks_mut(QUERY_CHUNK * cs).zip(out_v.par_chunks_mut(QUERY_CHUNK * 3 * cv)).enumerate().for_each(
             |(ci, (os, ov))| {
-                let q0 = ci * QUERY_CHUNK;
-                let nqc = os.len() / cs;
-                let e = nqc * k;
-                let mut m = vec![0.0f32; e * 3 * cv];
-                let mut nrm = vec![0.0f32; e * cv];
-                let mut h = vec![0.0f32; e * cs];
-                for qi in 0..nqc {
-                    let q = q0 + qi;
-                    let bq = &b[q * cs..(q + 1) * cs];
-                    for (t, &j) in knn.row(q).iter().enumerate() {
-                        let ed = qi * k + t;
-                        let d = [
-                            (spos[j][0] - qpos[q][0]) * inv_r,
-                            (spos[j][1] - qpos[q][1]) * inv_r,
-                            (spos[j][2] - qpos[q][2]) * inv_r,
-                        ];
-                        let rho = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() as f32;
-                        let me = &mut m[ed * 3 * cv..(ed + 1) * 3 * cv];
-                        let vec_rel = &self.vec_rel[..cv];
-                        for (kk, row) in me.chunks_exact_mut(cv).enumerate() {
-                            let dk = d[kk] as f32;
-                            if let (Some(am), Some(bm)) = (&am, &bm) {
-                                let ar = &am[(j * 3 + kk) * cv..(j * 3 + kk + 1) * cv];
-                                let br = &bm[(q * 3 + kk) * cv..(q * 3 + kk + 1) * cv];
-                                for (((r, &w), &x), &y) in row.iter_mut().zip(vec_rel).zip(ar).zip(br) {
-                                    *r = w * dk + (x + y);
-                                }
-                            } else {
-                                for (r, &w) in row.iter_mut().zip(vec_rel) {
-                                    *r = w * dk;
-                                }
-                            }
-                        }
-                        vn_norms_point(me, cv, &mut nrm[ed * cv..(ed + 1) * cv]);
-                        let he = &mut h[ed * cs..(ed + 1) * cs];
-                        let aj = &a[j * cs..(j + 1) * cs];
-                        for (((hv, &x), &y), &w) in he.iter_mut().zip(aj).zip(bq).zip(&self.sca_rel[..cs]) {
-                            *hv = x + y + rho * w;
-                        }
-                    }
+                let ctx = EdgeCtx { qpos, spos, knn, a: &a, b, am: am.as_deref(), bm: bm.as_deref(), sca_norm_t, gate_t, gate_b };
+                #[cfg(target_arch = "x86_64")]
+                if use_avx2() {
+                    // SAFETY: the CPU supports AVX2 and FMA (`use_avx2` checked it at runtime).
+                    return unsafe { self.edge_chunk_avx2(&ctx, ci, os, ov) };
                 }
-                // h += n · sca_normᵀ ; gate logits = h · gateᵀ
-                gemm_seq(&mut h, &nrm, e, cv, sca_norm_t, true);
-                let mut g = vec![0.0f32; e * cv];
-                gemm_seq(&mut g, &h, e, cs, gate_t, false);
-                sigmoid_bias_rows(&mut g, gate_b);
-                for qi in 0..nqc {
-                    let osr = &mut os[qi * cs..(qi + 1) * cs];
-                    let ovr = &mut ov[qi * 3 * cv..(qi + 1) * 3 * cv];
-                    for t in 0..k {
-                        let ed = qi * k + t;
-                        let he = &h[ed * cs..(ed + 1) * cs];
-                        for (o, &x) in osr.iter_mut().zip(he) {
-                            *o += leaky(x);
-                        }
-                        let ge = &g[ed * cv..(ed + 1) * cv];
-                        let me = &m[ed * 3 * cv..(ed + 1) * 3 * cv];
-                        for (orow, mrow) in ovr.chunks_exact_mut(cv).zip(me.chunks_exact(cv)) {
-                            for ((o, &x), &gg) in orow.iter_mut().zip(mrow).zip(ge.iter()) {
-                                *o += gg * x;
-                            }
-                        }
-                    }
-                    for x in osr.iter_mut() {
-                        *x *= inv_k;
-                    }
-                    for x in ovr.iter_mut() {
-                        *x *= inv_k;
-                    }
-                    self.norm_s.forward_row(osr);
-                    vn_rms_point(ovr, cv, &self.norm_v.weight);
-                }
+                self.edge_chunk(&ctx, ci, os, ov)
             },
         );
         Feats { n: nq, cs, cv, s: out_s, v: out_v }
+    }
+
+    /// The per-chunk edge loop of [`HybridConv::forward`] (queries `ci·QUERY_CHUNK..`), inlined into the
+    /// baseline and the AVX2 entry points (one body, bitwise-identical results: no FMA contraction).
+    #[inline(always)]
+    fn edge_chunk(&self, c: &EdgeCtx<'_>, ci: usize, os: &mut [f32], ov: &mut [f32]) {
+        let (cs, cv) = (self.cs, self.cv);
+        let (qpos, spos, knn, a, b) = (c.qpos, c.spos, c.knn, c.a, c.b);
+        let (sca_norm_t, gate_t, gate_b) = (c.sca_norm_t, c.gate_t, c.gate_b);
+        let k = knn.k;
+        let inv_k = 1.0 / k as f32;
+        let inv_r = 1.0 / self.radius;
+            let q0 = ci * QUERY_CHUNK;
+            let nqc = os.len() / cs;
+            let e = nqc * k;
+            let mut m = vec![0.0f32; e * 3 * cv];
+            let mut nrm = vec![0.0f32; e * cv];
+            let mut h = vec![0.0f32; e * cs];
+            for qi in 0..nqc {
+                let q = q0 + qi;
+                let bq = &b[q * cs..(q + 1) * cs];
+                for (t, &j) in knn.row(q).iter().enumerate() {
+                    let ed = qi * k + t;
+                    let d = [
+                        (spos[j][0] - qpos[q][0]) * inv_r,
+                        (spos[j][1] - qpos[q][1]) * inv_r,
+                        (spos[j][2] - qpos[q][2]) * inv_r,
+                    ];
+                    let rho = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() as f32;
+                    let me = &mut m[ed * 3 * cv..(ed + 1) * 3 * cv];
+                    let vec_rel = &self.vec_rel[..cv];
+                    for (kk, row) in me.chunks_exact_mut(cv).enumerate() {
+                        let dk = d[kk] as f32;
+                        if let (Some(am), Some(bm)) = (c.am, c.bm) {
+                            let ar = &am[(j * 3 + kk) * cv..(j * 3 + kk + 1) * cv];
+                            let br = &bm[(q * 3 + kk) * cv..(q * 3 + kk + 1) * cv];
+                            for (((r, &w), &x), &y) in row.iter_mut().zip(vec_rel).zip(ar).zip(br) {
+                                *r = w * dk + (x + y);
+                            }
+                        } else {
+                            for (r, &w) in row.iter_mut().zip(vec_rel) {
+                                *r = w * dk;
+                            }
+                        }
+                    }
+                    vn_norms_point(me, cv, &mut nrm[ed * cv..(ed + 1) * cv]);
+                    let he = &mut h[ed * cs..(ed + 1) * cs];
+                    let aj = &a[j * cs..(j + 1) * cs];
+                    for (((hv, &x), &y), &w) in he.iter_mut().zip(aj).zip(bq).zip(&self.sca_rel[..cs]) {
+                        *hv = x + y + rho * w;
+                    }
+                }
+            }
+            // h += n · sca_normᵀ ; gate logits = h · gateᵀ
+            gemm_seq(&mut h, &nrm, e, cv, sca_norm_t, true);
+            let mut g = vec![0.0f32; e * cv];
+            gemm_seq(&mut g, &h, e, cs, gate_t, false);
+            sigmoid_bias_rows(&mut g, gate_b);
+            for qi in 0..nqc {
+                let osr = &mut os[qi * cs..(qi + 1) * cs];
+                let ovr = &mut ov[qi * 3 * cv..(qi + 1) * 3 * cv];
+                for t in 0..k {
+                    let ed = qi * k + t;
+                    let he = &h[ed * cs..(ed + 1) * cs];
+                    for (o, &x) in osr.iter_mut().zip(he) {
+                        *o += leaky(x);
+                    }
+                    let ge = &g[ed * cv..(ed + 1) * cv];
+                    let me = &m[ed * 3 * cv..(ed + 1) * 3 * cv];
+                    for (orow, mrow) in ovr.chunks_exact_mut(cv).zip(me.chunks_exact(cv)) {
+                        for ((o, &x), &gg) in orow.iter_mut().zip(mrow).zip(ge.iter()) {
+                            *o += gg * x;
+                        }
+                    }
+                }
+                for x in osr.iter_mut() {
+                    *x *= inv_k;
+                }
+                for x in ovr.iter_mut() {
+                    *x *= inv_k;
+                }
+                self.norm_s.forward_row(osr);
+                vn_rms_point(ovr, cv, &self.norm_v.weight);
+            }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn edge_chunk_avx2(&self, c: &EdgeCtx<'_>, ci: usize, os: &mut [f32], ov: &mut [f32]) {
+        self.edge_chunk(c, ci, os, ov)
     }
 }
 
@@ -402,5 +439,34 @@ impl HybridFfn {
             }
         }
         self.norm_v.forward(&mut x.v);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::knn;
+    use crate::weights::{SplitMix64, VarStore};
+
+    /// The AVX2 build of the edge loop is bitwise the baseline one (and both are independent of threads).
+    #[test]
+    fn hybrid_conv_avx2_matches_baseline_bitwise() {
+        let mut r = SplitMix64::new(7);
+        let pts: Vec<Point> = (0..700).map(|_| [r.uniform(), r.uniform(), r.uniform() * 0.2]).collect();
+        let nn = knn(&pts, &pts, 16);
+        let store = VarStore::random(3);
+        for (cin, cout) in [((1, 0), (32, 8)), ((64, 16), (96, 24))] {
+            let conv = HybridConv::new(store.root().pp(format!("c{}", cout.0)), cin, cout, 0.1).unwrap();
+            let n = pts.len();
+            let mut f = |len: usize| (0..len).map(|_| r.uniform() as f32 * 2.0 - 1.0).collect::<Vec<f32>>();
+            let x = Feats { n, cs: cin.0, cv: cin.1, s: f(n * cin.0), v: f(n * 3 * cin.1) };
+            crate::tensor::set_scalar_only(true);
+            let base = conv.forward(&pts, &pts, &nn, &x, &x);
+            crate::tensor::set_scalar_only(false);
+            let fast = conv.forward(&pts, &pts, &nn, &x, &x);
+            assert!(base.s == fast.s && base.v == fast.v, "AVX2 and baseline HybridConv differ");
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+            assert_eq!(pool.install(|| conv.forward(&pts, &pts, &nn, &x, &x)), fast);
+        }
     }
 }

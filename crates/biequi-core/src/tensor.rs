@@ -80,6 +80,33 @@ pub fn matmul_naive(a: &[f32], m: usize, k: usize, b: &[f32], n: usize) -> Vec<f
     out
 }
 
+/// Whether the AVX2 + FMA builds of hot kernels may run (runtime detection; the build targets baseline
+/// x86-64). Kernels are written once as an `#[inline(always)]` body with a baseline and an
+/// `#[target_feature(enable = "avx2,fma")]` entry point. Results are bitwise those of the baseline path:
+/// the same operations in the same order (Rust never contracts `a * b + c` into an FMA, and LLVM does
+/// not reorder float reductions), only wider vectors. [`set_scalar_only`] forces the baseline path (the
+/// reference the tests compare against).
+#[inline]
+pub fn use_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        !SCALAR_ONLY.load(std::sync::atomic::Ordering::Relaxed)
+            && std::is_x86_feature_detected!("avx2")
+            && std::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+static SCALAR_ONLY: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Force (or stop forcing) the baseline code paths of [`use_avx2`] kernels, process-wide. For tests and benchmarks.
+pub fn set_scalar_only(on: bool) {
+    SCALAR_ONLY.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
 /// Add a bias row to every row.
 pub fn add_bias(x: &mut [f32], b: &[f32]) {
     for row in x.chunks_exact_mut(b.len()) {
@@ -123,6 +150,7 @@ pub fn exp_f32(x: f32) -> f32 {
 }
 
 /// `x ← σ(x + b)` over rows of width `b.len()`.
+#[inline]
 pub fn sigmoid_bias_rows(x: &mut [f32], b: &[f32]) {
     for row in x.chunks_exact_mut(b.len()) {
         for (v, &bb) in row.iter_mut().zip(b) {
