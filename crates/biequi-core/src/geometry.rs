@@ -3,9 +3,7 @@
 
 use std::collections::HashMap;
 use std::hash::{BuildHasherDefault, Hasher};
-use std::num::NonZeroUsize;
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 
@@ -178,17 +176,157 @@ impl Knn {
     }
 }
 
-/// A k-d tree over support points that answers [`knn`]-exact queries.
+/// A uniform grid over support points that answers [`knn`]-exact queries.
+///
+/// Supports are bucketed into cubic cells of side `h` (dense cell array, points stored in cell order).
+/// A query gathers the cells of growing Chebyshev rings `R = 0, 1, …` around its own cell; every support
+/// not yet gathered lies at distance ≥ R·h. Once at least k gathered candidates have `d² ≤ (R·h·(1 −
+/// 1e-7))²` (a tie key strictly below that of any ungathered point), the k smallest candidates by
+/// ([`tie_key`], index) are exactly the contract's set. `h` only affects speed, never the result.
 pub struct KnnIndex<'a> {
     support: &'a [Point],
-    tree: Option<ImmutableKdTree<f64, 3>>,
+    grid: Option<Grid>,
+}
+
+struct Grid {
+    h: f64,
+    origin: Point,
+    dims: [i64; 3],
+    /// CSR cell starts into `pts`/`ids`, `dims[0]·dims[1]·dims[2] + 1` entries; cell (x, y, z) is
+    /// `x + dims[0]·(y + dims[1]·z)`.
+    start: Vec<u32>,
+    pts: Vec<Point>,
+    ids: Vec<u32>,
+}
+
+/// Target mean number of supports per non-empty cell.
+const GRID_OCCUPANCY: f64 = 6.0;
+
+impl Grid {
+    fn cell(&self, p: &Point) -> [i64; 3] {
+        let f = |k: usize| ((p[k] - self.origin[k]) / self.h).floor().clamp(-1e15, 1e15) as i64;
+        [f(0), f(1), f(2)]
+    }
+
+    /// Bucket `s` with cell side `h`; None when the cell array would be unreasonably large.
+    fn build(s: &[Point], lo: Point, h: f64) -> Option<Grid> {
+        let mut dims = [0i64; 3];
+        let mut hi = lo;
+        for p in s {
+            for k in 0..3 {
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        for k in 0..3 {
+            dims[k] = ((hi[k] - lo[k]) / h).floor() as i64 + 1;
+        }
+        let ncell = dims[0].checked_mul(dims[1])?.checked_mul(dims[2])?;
+        if ncell > 32 * s.len() as i64 + 4096 || s.len() >= u32::MAX as usize {
+            return None;
+        }
+        let mut g = Grid { h, origin: lo, dims, start: vec![0u32; ncell as usize + 1], pts: Vec::new(), ids: Vec::new() };
+        let cells: Vec<usize> = s
+            .iter()
+            .map(|p| {
+                let c = g.cell(p);
+                let c = [c[0].clamp(0, dims[0] - 1), c[1].clamp(0, dims[1] - 1), c[2].clamp(0, dims[2] - 1)];
+                (c[0] + dims[0] * (c[1] + dims[1] * c[2])) as usize
+            })
+            .collect();
+        for &c in &cells {
+            g.start[c + 1] += 1;
+        }
+        for i in 0..ncell as usize {
+            g.start[i + 1] += g.start[i];
+        }
+        let mut fill: Vec<u32> = g.start[..ncell as usize].to_vec();
+        g.pts = vec![[0.0; 3]; s.len()];
+        g.ids = vec![0; s.len()];
+        for (j, &c) in cells.iter().enumerate() {
+            let at = fill[c] as usize;
+            fill[c] += 1;
+            g.pts[at] = s[j];
+            g.ids[at] = j as u32;
+        }
+        Some(g)
+    }
+
+    /// A grid whose non-empty cells hold about [`GRID_OCCUPANCY`] supports (two refinement steps from a
+    /// surface-density guess); None for degenerate extents.
+    fn new(s: &[Point]) -> Option<Grid> {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in s {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        let ext = (0..3).map(|k| hi[k] - lo[k]).fold(0.0f64, f64::max);
+        if !ext.is_finite() {
+            return None;
+        }
+        let mut h = if ext > 0.0 { ext / (s.len() as f64 / GRID_OCCUPANCY).sqrt().max(1.0) } else { 1.0 };
+        let mut g = Grid::build(s, lo, h);
+        for _ in 0..2 {
+            let Some(gr) = &g else { break };
+            let nonempty = gr.start.windows(2).filter(|w| w[1] > w[0]).count().max(1);
+            let occ = s.len() as f64 / nonempty as f64;
+            let f = (GRID_OCCUPANCY / occ).sqrt();
+            if (0.8..1.25).contains(&f) {
+                break;
+            }
+            h *= f.clamp(0.25, 4.0);
+            g = Grid::build(s, lo, h);
+        }
+        // too many cells: coarser until it fits (always terminates: one cell fits)
+        while g.is_none() && ext > 0.0 {
+            h *= 2.0;
+            g = Grid::build(s, lo, h);
+            if h > 4.0 * ext {
+                break;
+            }
+        }
+        g
+    }
+
+    /// Append the supports of the cells at Chebyshev distance exactly `r` from cell `c` to `out` as
+    /// (d², index). Returns whether the ring block `[c − r, c + r]` covers the whole grid.
+    fn ring(&self, q: &Point, c: [i64; 3], r: i64, out: &mut Vec<(f64, usize)>) -> bool {
+        let d = self.dims;
+        let mut row = |x0: i64, x1: i64, y: i64, z: i64| {
+            if y < 0 || y >= d[1] || z < 0 || z >= d[2] {
+                return;
+            }
+            let (x0, x1) = (x0.max(0), x1.min(d[0] - 1));
+            if x0 > x1 {
+                return;
+            }
+            let base = d[0] * (y + d[1] * z);
+            let (a, b) = (self.start[(base + x0) as usize] as usize, self.start[(base + x1 + 1) as usize] as usize);
+            for (p, &j) in self.pts[a..b].iter().zip(&self.ids[a..b]) {
+                out.push((dist2(q, p), j as usize));
+            }
+        };
+        for z in c[2] - r..=c[2] + r {
+            for y in c[1] - r..=c[1] + r {
+                if r == 0 || (z - c[2]).abs() == r || (y - c[1]).abs() == r {
+                    row(c[0] - r, c[0] + r, y, z);
+                } else {
+                    row(c[0] - r, c[0] - r, y, z);
+                    row(c[0] + r, c[0] + r, y, z);
+                }
+            }
+        }
+        (0..3).all(|k| c[k] - r <= 0 && c[k] + r >= d[k] - 1)
+    }
 }
 
 impl<'a> KnnIndex<'a> {
-    /// Build the tree (kiddo's immutable k-d tree; falls back to brute force if it cannot be built).
+    /// Build the grid (falls back to brute force for tiny or degenerate supports).
     pub fn new(support: &'a [Point]) -> Self {
-        let tree = if support.len() > 64 { ImmutableKdTree::new_from_slice(support).ok() } else { None };
-        Self { support, tree }
+        let grid = if support.len() > 64 { Grid::new(support) } else { None };
+        Self { support, grid }
     }
 
     /// The `k` nearest supports of `q`, sorted by (squared distance, index), into `out` as (d², index).
@@ -199,8 +337,8 @@ impl<'a> KnnIndex<'a> {
         if k == 0 {
             return;
         }
-        let tree = match &self.tree {
-            Some(t) if k < n => t,
+        let grid = match &self.grid {
+            Some(g) if k < n => g,
             _ => {
                 out.extend(self.support.iter().enumerate().map(|(j, s)| (dist2(q, s), j)));
                 sort_pairs(out);
@@ -208,43 +346,38 @@ impl<'a> KnnIndex<'a> {
                 return;
             }
         };
-        // Ask for one extra neighbour: if the k-th and (k+1)-th distances are clearly apart, the k
-        // returned items are exactly the set of the contract (ties inside the set are re-sorted by
-        // index). Otherwise (a tie across the boundary) collect every point up to that distance.
-        let res = tree.query(q).nearest_n::<SquaredEuclidean<f64>>(NonZeroUsize::new(k + 1).unwrap()).execute();
-        out.extend(res.iter().map(|r| {
-            let j = r.item as usize;
-            (dist2(q, &self.support[j]), j)
-        }));
-        sort_pairs(out);
-        let dk = out[k - 1].0;
-        let dk1 = out[k].0;
-        if tie_key(dk1) == tie_key(dk) || dk1 <= dk * (1.0 + 1e-9) + 1e-300 {
-            // A tie across the boundary (common on lattice-like scans): first try a wider k-NN; only if
-            // the tie extends past it, collect everything up to that distance.
-            let wide = (2 * k + 8).min(n);
-            let res = tree.query(q).nearest_n::<SquaredEuclidean<f64>>(NonZeroUsize::new(wide).unwrap()).execute();
-            out.clear();
-            out.extend(res.iter().map(|r| {
-                let j = r.item as usize;
-                (dist2(q, &self.support[j]), j)
-            }));
-            sort_pairs(out);
-            let last = out[out.len() - 1].0;
-            if wide == n || (tie_key(last) != tie_key(dk) && last > dk * (1.0 + 1e-9) + 1e-300) {
-                out.truncate(k);
-                return;
+        let c = grid.cell(q);
+        let mut r = 0i64;
+        // every candidate whose key exceeds this one's is beyond the k-th (None: keep all)
+        let mut keep: Option<f64> = None;
+        loop {
+            if r > 64 {
+                // far outside the grid (or a very sparse corner): plain brute force
+                out.clear();
+                out.extend(self.support.iter().enumerate().map(|(j, s)| (dist2(q, s), j)));
+                break;
             }
-            let radius = dk1 * (1.0 + 1e-6) + 1e-300;
-            let all = tree.query(q).within::<SquaredEuclidean<f64>>(radius).unsorted().execute();
-            out.clear();
-            out.extend(all.iter().map(|r| {
-                let j = r.item as usize;
-                (dist2(q, &self.support[j]), j)
-            }));
-            sort_pairs(out);
+            if grid.ring(q, c, r, out) {
+                break;
+            }
+            if r > 0 {
+                let bound = (r as f64 * grid.h * (1.0 - 1e-7)).powi(2);
+                if out.iter().filter(|e| e.0 <= bound).count() >= k {
+                    keep = Some(tie_key(bound));
+                    break;
+                }
+            }
+            r += 1;
         }
-        out.truncate(k);
+        if let Some(kb) = keep {
+            // at least k candidates have key ≤ kb, so the k-th key is ≤ kb (tie_key is monotone)
+            out.retain(|e| tie_key(e.0) <= kb);
+        }
+        if out.len() > k {
+            out.select_nth_unstable_by_key(k - 1, |e| (tie_key(e.0).to_bits(), e.1));
+            out.truncate(k);
+        }
+        sort_pairs(out);
     }
 }
 
@@ -475,6 +608,15 @@ mod tests {
                     assert_eq!(kk.row(i)[0], i);
                 }
             }
+        }
+        // flat, lattice and mixed-density supports; queries inside, on and far outside the grid
+        let mut r = crate::weights::SplitMix64::new(21);
+        let mut flat: Vec<Point> = (0..3000).map(|i| [(i % 60) as f64 * 0.02, (i / 60) as f64 * 0.02, 0.0]).collect();
+        flat.extend((0..500).map(|_| [r.uniform() * 0.1, r.uniform() * 0.1, r.uniform() * 0.01]));
+        let mut qs: Vec<Point> = flat.iter().step_by(7).copied().collect();
+        qs.extend([[5.0, 5.0, 5.0], [-0.3, 0.5, 0.0], [0.6, 0.6, 100.0], [1e6, 0.0, 0.0]]);
+        for k in [1, 4, 16, 17, 60] {
+            assert_eq!(knn(&qs, &flat, k), knn_naive(&qs, &flat, k), "flat k={k}");
         }
         // fewer supports than k
         let s = cloud(5, 9, false);
