@@ -264,7 +264,7 @@ pub fn dot(a: &[f32], b: &[f32]) -> f32 {
 
 /// `(sin x, cos x)` of an f32 argument, evaluated in f64 and rounded: correctly rounded in practice
 /// (error < 1 ulp of f32) and much faster than libm for the geometric embedding's millions of calls.
-#[inline]
+#[inline(always)]
 pub fn sincos_f32(x: f32) -> (f32, f32) {
     use std::f64::consts::FRAC_2_PI;
     const PIO2_HI: f64 = std::f64::consts::FRAC_PI_2;

@@ -7,7 +7,7 @@ use crate::config::ModelConfig;
 use crate::error::WeightsError;
 use crate::geometry::{dist2, knn, Point};
 use crate::layers::{Feats, HybridFfn, LayerNorm, Linear, VnRms};
-use crate::tensor::{gemm_seq, matmul_nn, matmul_nt, sincos_f32, softmax_row, vn_norms_point};
+use crate::tensor::{gemm_seq, matmul_nn, matmul_nt, sincos_f32, softmax_row, use_avx2, vn_norms_point};
 use crate::weights::{Init, Vb};
 
 type R<T> = Result<T, WeightsError>;
@@ -55,7 +55,7 @@ impl GeoEmbedding {
     }
 
     /// Sinusoid `S(u)` into `out (d_g)`, interleaved sin/cos.
-    #[inline]
+    #[inline(always)]
     pub fn sinusoid(&self, u: f32, out: &mut [f32]) {
         for (t, &w) in self.omega.iter().enumerate() {
             let (s, c) = sincos_f32(u * w);
@@ -124,71 +124,107 @@ impl GeoEmbedding {
         let tscale = ANGLE_TABLE_INTERVALS as f64 / (180.0 / self.sigma_a);
         let hstep = ((180.0 / self.sigma_a) / ANGLE_TABLE_INTERVALS as f64) as f32;
         let dstart = (ANGLE_TABLE_INTERVALS + 1) * dg;
+        let ctx = GeoCtx { x, anchors: &anchors, ka, wd, bd, inv_sa, table, tscale, hstep, dstart };
         out.par_chunks_mut(GEO_ROWS * n * dg).enumerate().for_each(|(ci, blk)| {
-            let rows = blk.len() / (n * dg);
-            let mut sbuf = vec![0.0f32; n * dg];
-            let mut amax = vec![0.0f32; dg];
-            for ri in 0..rows {
-                let i = ci * GEO_ROWS + ri;
-                let dst = &mut blk[ri * n * dg..(ri + 1) * n * dg];
-                for j in 0..n {
-                    let rho = (dist2(&x[i], &x[j]).sqrt() / self.sigma_d) as f32;
-                    self.sinusoid(rho, &mut sbuf[j * dg..(j + 1) * dg]);
-                }
-                gemm_seq(dst, &sbuf, n, dg, wd, false);
-                for row in dst.chunks_exact_mut(dg) {
-                    for (v, b) in row.iter_mut().zip(bd) {
-                        *v += *b;
-                    }
-                }
-                if ka == 0 {
-                    continue;
-                }
-                for j in 0..n {
-                    amax.fill(f32::NEG_INFINITY);
-                    let bj = [x[j][0] - x[i][0], x[j][1] - x[i][1], x[j][2] - x[i][2]];
-                    for &m in &anchors[i] {
-                        let a = [x[m][0] - x[i][0], x[m][1] - x[i][1], x[m][2] - x[i][2]];
-                        let b = bj;
-                        // j = i gives b = 0: the dot is a sum of signed zeros whose sign must not pick
-                        // atan2(0, −0) = π; the reference (a reduction starting from +0) gives 0, and 0
-                        // keeps the diagonal invariant under rotations (which flip the zeros' signs).
-                        let ang = if j == i {
-                            0.0
-                        } else {
-                            let cr = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
-                            let sn = (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
-                            let cs = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-                            sn.atan2(cs) * inv_sa
-                        };
-                        let pos = (ang * tscale).clamp(0.0, ANGLE_TABLE_INTERVALS as f64);
-                        let k = (pos as usize).min(ANGLE_TABLE_INTERVALS - 1);
-                        let t = (pos - k as f64) as f32;
-                        // cubic Hermite basis on [α_k, α_k+1]
-                        let (t2, t3) = (t * t, t * t * t);
-                        let h00 = 2.0 * t3 - 3.0 * t2 + 1.0;
-                        let h10 = (t3 - 2.0 * t2 + t) * hstep;
-                        let h01 = -2.0 * t3 + 3.0 * t2;
-                        let h11 = (t3 - t2) * hstep;
-                        let v0 = &table[k * dg..(k + 1) * dg];
-                        let v1 = &table[(k + 1) * dg..(k + 2) * dg];
-                        let d0 = &table[dstart + k * dg..dstart + (k + 1) * dg];
-                        let d1 = &table[dstart + (k + 1) * dg..dstart + (k + 2) * dg];
-                        for ((((mx, &a0), &a1), &b0), &b1) in amax.iter_mut().zip(v0).zip(v1).zip(d0).zip(d1) {
-                            let v = h00 * a0 + h10 * b0 + h01 * a1 + h11 * b1;
-                            if v > *mx {
-                                *mx = v;
-                            }
-                        }
-                    }
-                    for (d, v) in dst[j * dg..(j + 1) * dg].iter_mut().zip(&amax) {
-                        *d += *v;
-                    }
-                }
+            #[cfg(target_arch = "x86_64")]
+            if use_avx2() {
+                // SAFETY: the CPU supports AVX2 and FMA (`use_avx2` checked it at runtime).
+                return unsafe { self.rows_avx2(&ctx, ci, blk) };
             }
+            self.rows(&ctx, ci, blk)
         });
         out
     }
+
+    /// Rows `ci·GEO_ROWS..` of [`GeoEmbedding::forward`] into `blk`: one body inlined into the baseline
+    /// and the AVX2 entry points (bitwise-identical results: no FMA contraction).
+    #[inline(always)]
+    fn rows(&self, c: &GeoCtx<'_>, ci: usize, blk: &mut [f32]) {
+        let (x, anchors, ka, wd, bd) = (c.x, c.anchors, c.ka, c.wd, c.bd);
+        let (inv_sa, table, tscale, hstep, dstart) = (c.inv_sa, c.table, c.tscale, c.hstep, c.dstart);
+        let (n, dg) = (x.len(), self.dg);
+        let rows = blk.len() / (n * dg);
+        let mut sbuf = vec![0.0f32; n * dg];
+        let mut amax = vec![0.0f32; dg];
+        for ri in 0..rows {
+            let i = ci * GEO_ROWS + ri;
+            let dst = &mut blk[ri * n * dg..(ri + 1) * n * dg];
+            for j in 0..n {
+                let rho = (dist2(&x[i], &x[j]).sqrt() / self.sigma_d) as f32;
+                self.sinusoid(rho, &mut sbuf[j * dg..(j + 1) * dg]);
+            }
+            gemm_seq(dst, &sbuf, n, dg, wd, false);
+            for row in dst.chunks_exact_mut(dg) {
+                for (v, b) in row.iter_mut().zip(bd) {
+                    *v += *b;
+                }
+            }
+            if ka == 0 {
+                continue;
+            }
+            for j in 0..n {
+                amax.fill(f32::NEG_INFINITY);
+                let bj = [x[j][0] - x[i][0], x[j][1] - x[i][1], x[j][2] - x[i][2]];
+                for &m in &anchors[i] {
+                    let a = [x[m][0] - x[i][0], x[m][1] - x[i][1], x[m][2] - x[i][2]];
+                    let b = bj;
+                    // j = i gives b = 0: the dot is a sum of signed zeros whose sign must not pick
+                    // atan2(0, −0) = π; the reference (a reduction starting from +0) gives 0, and 0
+                    // keeps the diagonal invariant under rotations (which flip the zeros' signs).
+                    let ang = if j == i {
+                        0.0
+                    } else {
+                        let cr = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+                        let sn = (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
+                        let cs = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+                        sn.atan2(cs) * inv_sa
+                    };
+                    let pos = (ang * tscale).clamp(0.0, ANGLE_TABLE_INTERVALS as f64);
+                    let k = (pos as usize).min(ANGLE_TABLE_INTERVALS - 1);
+                    let t = (pos - k as f64) as f32;
+                    // cubic Hermite basis on [α_k, α_k+1]
+                    let (t2, t3) = (t * t, t * t * t);
+                    let h00 = 2.0 * t3 - 3.0 * t2 + 1.0;
+                    let h10 = (t3 - 2.0 * t2 + t) * hstep;
+                    let h01 = -2.0 * t3 + 3.0 * t2;
+                    let h11 = (t3 - t2) * hstep;
+                    let v0 = &table[k * dg..(k + 1) * dg];
+                    let v1 = &table[(k + 1) * dg..(k + 2) * dg];
+                    let d0 = &table[dstart + k * dg..dstart + (k + 1) * dg];
+                    let d1 = &table[dstart + (k + 1) * dg..dstart + (k + 2) * dg];
+                    for ((((mx, &a0), &a1), &b0), &b1) in amax.iter_mut().zip(v0).zip(v1).zip(d0).zip(d1) {
+                        let v = h00 * a0 + h10 * b0 + h01 * a1 + h11 * b1;
+                        if v > *mx {
+                            *mx = v;
+                        }
+                    }
+                }
+                for (d, v) in dst[j * dg..(j + 1) * dg].iter_mut().zip(&amax) {
+                    *d += *v;
+                }
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn rows_avx2(&self, c: &GeoCtx<'_>, ci: usize, blk: &mut [f32]) {
+        self.rows(c, ci, blk)
+    }
+}
+
+/// Borrowed inputs of one [`GeoEmbedding::forward`] row block.
+struct GeoCtx<'a> {
+    x: &'a [Point],
+    anchors: &'a [Vec<usize>],
+    ka: usize,
+    wd: faer::MatRef<'a, f32>,
+    bd: &'a [f32],
+    inv_sa: f64,
+    table: &'a [f32],
+    tscale: f64,
+    hstep: f32,
+    dstart: usize,
 }
 
 /// Columns `[h·dh, (h+1)·dh)` of an `(n, d)` matrix, contiguous `(n, dh)`.
@@ -729,5 +765,19 @@ mod tests {
         let slow = geo_naive(&g, &x);
         let worst = fast.iter().zip(&slow).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         assert!(worst < 2e-5, "worst {worst}");
+    }
+
+    /// The AVX2 build of the row loop is bitwise the baseline one.
+    #[test]
+    fn geo_embedding_avx2_matches_baseline_bitwise() {
+        let cfg = ModelConfig::small();
+        let store = VarStore::random(9);
+        let g = GeoEmbedding::new(store.root().pp("geo"), &cfg).unwrap();
+        let mut r = SplitMix64::new(5);
+        let x: Vec<Point> = (0..57).map(|_| [r.uniform() * 3.0, r.uniform() * 3.0, r.uniform()]).collect();
+        crate::tensor::set_scalar_only(true);
+        let base = g.forward(&x);
+        crate::tensor::set_scalar_only(false);
+        assert!(g.forward(&x) == base, "AVX2 and baseline geometric embedding differ");
     }
 }
