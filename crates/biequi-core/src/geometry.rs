@@ -369,15 +369,22 @@ impl<'a> KnnIndex<'a> {
             }
             r += 1;
         }
-        if let Some(kb) = keep {
-            // at least k candidates have key ≤ kb, so the k-th key is ≤ kb (tie_key is monotone)
-            out.retain(|e| tie_key(e.0) <= kb);
-        }
+        // Replace each d² by its key once (at least k candidates have key ≤ kb, so the k-th key is
+        // ≤ kb: tie_key is monotone), select and sort by (key, index), then restore the k distances.
+        let kb = keep.unwrap_or(f64::INFINITY);
+        out.retain_mut(|e| {
+            e.0 = tie_key(e.0);
+            e.0 <= kb
+        });
+        let cmp = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
         if out.len() > k {
-            out.select_nth_unstable_by_key(k - 1, |e| (tie_key(e.0).to_bits(), e.1));
+            out.select_nth_unstable_by(k - 1, cmp);
             out.truncate(k);
         }
-        sort_pairs(out);
+        out.sort_unstable_by(cmp);
+        for e in out.iter_mut() {
+            e.0 = dist2(q, &self.support[e.1]);
+        }
     }
 }
 
