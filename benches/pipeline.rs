@@ -17,7 +17,10 @@ fn centred(p: &[Point]) -> Vec<Point> {
 
 fn benches(c: &mut Criterion) {
     let name = std::env::var("BIEQUI_BENCH_CONFIG").unwrap_or_else(|_| "small".into());
-    let threads: usize = std::env::var("BIEQUI_BENCH_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(2);
+    let threads: usize = std::env::var("BIEQUI_BENCH_THREADS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(2);
     let cfg = ModelConfig::by_name(&name).expect("config name");
     let reg = Registrar::new(&ModelWeights::random(&cfg, 1)).unwrap();
     let model = reg.model();
@@ -27,7 +30,13 @@ fn benches(c: &mut Criterion) {
     let pyr = Pyramid::new(&xc, &cfg);
     let pyr_y = Pyramid::new(&yc, &cfg);
     let l = cfg.num_levels - 1;
-    eprintln!("bench pair: {} / {} points, {} / {} superpoints, config {name}, {threads} threads", x.len(), y.len(), pyr.points[l].len(), pyr_y.points[l].len());
+    eprintln!(
+        "bench pair: {} / {} points, {} / {} superpoints, config {name}, {threads} threads",
+        x.len(),
+        y.len(),
+        pyr.points[l].len(),
+        pyr_y.points[l].len()
+    );
     let mut g = c.benchmark_group(format!("{name}-{threads}t"));
     g.sample_size(10);
     let bx = pool.install(|| model.backbone.forward(&xc, &pyr));
@@ -36,18 +45,30 @@ fn benches(c: &mut Criterion) {
     let (fx, fy, _) = pool.install(|| model.transformer.forward(sx, sy, &bx.encoder[l], &by.encoder[l], None));
     let (nx, ny) = (sx.len(), sy.len());
     let z: Vec<f32> = (0..64 * 64).map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0).collect();
-    g.bench_function("subsample", |b| b.iter(|| pool.install(|| subsample(&xc, cfg.voxel_size, cfg.num_levels))));
-    g.bench_function("knn_stem", |b| b.iter(|| pool.install(|| knn(&pyr.points[0], &xc, cfg.knn))));
-    g.bench_function("pyramid_with_knn", |b| b.iter(|| pool.install(|| Pyramid::new(&xc, &cfg))));
-    g.bench_function("backbone", |b| b.iter(|| pool.install(|| model.backbone.forward(&xc, &pyr))));
-    g.bench_function("geo_embedding", |b| b.iter(|| pool.install(|| model.transformer.geo.forward(sx))));
+    g.bench_function("subsample", |b| {
+        b.iter(|| pool.install(|| subsample(&xc, cfg.voxel_size, cfg.num_levels)))
+    });
+    g.bench_function("knn_stem", |b| {
+        b.iter(|| pool.install(|| knn(&pyr.points[0], &xc, cfg.knn)))
+    });
+    g.bench_function("pyramid_with_knn", |b| {
+        b.iter(|| pool.install(|| Pyramid::new(&xc, &cfg)))
+    });
+    g.bench_function("backbone", |b| {
+        b.iter(|| pool.install(|| model.backbone.forward(&xc, &pyr)))
+    });
+    g.bench_function("geo_embedding", |b| {
+        b.iter(|| pool.install(|| model.transformer.geo.forward(sx)))
+    });
     g.bench_function("transformer", |b| {
         b.iter(|| pool.install(|| model.transformer.forward(sx, sy, &bx.encoder[l], &by.encoder[l], None)))
     });
     g.bench_function("coarse_matching", |b| {
         b.iter(|| pool.install(|| coarse_matching(&fx, &fy, nx, ny, cfg.d_model, cfg.num_correspondences)))
     });
-    g.bench_function("sinkhorn_64x64", |b| b.iter(|| sinkhorn(&z, 64, 64, 1.0, cfg.sinkhorn_iterations)));
+    g.bench_function("sinkhorn_64x64", |b| {
+        b.iter(|| sinkhorn(&z, 64, 64, 1.0, cfg.sinkhorn_iterations))
+    });
     let opts = RegisterOptions::default().with_threads(threads);
     g.bench_function("end_to_end", |b| b.iter(|| reg.register_with(&x, &y, &opts)));
     g.finish();

@@ -4,7 +4,9 @@ mod common;
 
 use std::collections::HashMap;
 
-use biequi::{Cloud, Degeneracy, Error, ModelConfig, ModelWeights, RegisterOptions, Registrar, SplitMix64, WeightsError};
+use biequi::{
+    Cloud, Degeneracy, Error, ModelConfig, ModelWeights, RegisterOptions, Registrar, SplitMix64, WeightsError,
+};
 
 fn registrar() -> Registrar {
     Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 5)).unwrap()
@@ -17,8 +19,16 @@ fn good() -> Vec<[f64; 3]> {
 #[test]
 fn empty_clouds() {
     let r = registrar();
-    assert!(matches!(r.register(&[], &good()), Err(Error::EmptyCloud { cloud: Cloud::Reference })));
-    assert!(matches!(r.register(&good(), &[]), Err(Error::EmptyCloud { cloud: Cloud::Source })));
+    assert!(matches!(
+        r.register(&[], &good()),
+        Err(Error::EmptyCloud {
+            cloud: Cloud::Reference
+        })
+    ));
+    assert!(matches!(
+        r.register(&good(), &[]),
+        Err(Error::EmptyCloud { cloud: Cloud::Source })
+    ));
 }
 
 #[test]
@@ -26,34 +36,70 @@ fn nan_and_inf() {
     let r = registrar();
     let mut x = good();
     x[5][1] = f64::NAN;
-    assert!(matches!(r.register(&x, &good()), Err(Error::NonFinite { cloud: Cloud::Reference, index: 5 })));
+    assert!(matches!(
+        r.register(&x, &good()),
+        Err(Error::NonFinite {
+            cloud: Cloud::Reference,
+            index: 5
+        })
+    ));
     let mut y = good();
     y[17][2] = f64::INFINITY;
-    assert!(matches!(r.register(&good(), &y), Err(Error::NonFinite { cloud: Cloud::Source, index: 17 })));
+    assert!(matches!(
+        r.register(&good(), &y),
+        Err(Error::NonFinite {
+            cloud: Cloud::Source,
+            index: 17
+        })
+    ));
 }
 
 #[test]
 fn identical_collinear_and_too_few() {
     let r = registrar();
     let same = vec![[1.0, 2.0, 3.0]; 500];
-    assert!(matches!(r.register(&same, &good()), Err(Error::Degenerate { kind: Degeneracy::AllIdentical, .. })));
+    assert!(matches!(
+        r.register(&same, &good()),
+        Err(Error::Degenerate {
+            kind: Degeneracy::AllIdentical,
+            ..
+        })
+    ));
     let mut rng = SplitMix64::new(2);
     // a 4 m line with millimetre noise: collinear at the model's resolution
-    let line: Vec<[f64; 3]> = (0..3000).map(|_| {
-        let t = rng.uniform() * 4.0;
-        [t, 0.5 * t + 0.001 * rng.normal(), -t + 0.001 * rng.normal()]
-    }).collect();
-    assert!(matches!(r.register(&good(), &line), Err(Error::Degenerate { cloud: Cloud::Source, kind: Degeneracy::Collinear })));
+    let line: Vec<[f64; 3]> = (0..3000)
+        .map(|_| {
+            let t = rng.uniform() * 4.0;
+            [t, 0.5 * t + 0.001 * rng.normal(), -t + 0.001 * rng.normal()]
+        })
+        .collect();
+    assert!(matches!(
+        r.register(&good(), &line),
+        Err(Error::Degenerate {
+            cloud: Cloud::Source,
+            kind: Degeneracy::Collinear
+        })
+    ));
     // a small blob: too few superpoints (radius 0.2 m) at the last level
-    let blob: Vec<[f64; 3]> = (0..400).map(|_| [rng.uniform() * 0.3, rng.uniform() * 0.3, rng.uniform() * 0.3]).collect();
+    let blob: Vec<[f64; 3]> = (0..400)
+        .map(|_| [rng.uniform() * 0.3, rng.uniform() * 0.3, rng.uniform() * 0.3])
+        .collect();
     match r.register(&blob, &good()) {
-        Err(Error::TooFewPoints { cloud: Cloud::Reference, level, got, needed }) => {
+        Err(Error::TooFewPoints {
+            cloud: Cloud::Reference,
+            level,
+            got,
+            needed,
+        }) => {
             assert!(got < needed && level <= 3, "{level} {got} {needed}")
         }
         other => panic!("expected TooFewPoints, got {other:?}"),
     }
     // two points
-    assert!(matches!(r.register(&[[0.0; 3], [1.0, 1.0, 1.0]], &good()), Err(Error::Degenerate { .. } | Error::TooFewPoints { .. })));
+    assert!(matches!(
+        r.register(&[[0.0; 3], [1.0, 1.0, 1.0]], &good()),
+        Err(Error::Degenerate { .. } | Error::TooFewPoints { .. })
+    ));
 }
 
 #[test]
@@ -62,12 +108,17 @@ fn planar_clouds_are_accepted() {
     // so planar input is not an error: it registers (or, with random weights, may find no matches).
     let r = registrar();
     let mut rng = SplitMix64::new(4);
-    let plane: Vec<[f64; 3]> = (0..6000).map(|_| [rng.uniform() * 4.0, rng.uniform() * 4.0, 0.0]).collect();
+    let plane: Vec<[f64; 3]> = (0..6000)
+        .map(|_| [rng.uniform() * 4.0, rng.uniform() * 4.0, 0.0])
+        .collect();
     let moved: Vec<[f64; 3]> = plane.iter().map(|p| [p[1] + 0.3, -p[0], 0.0]).collect();
     match r.register(&plane, &moved) {
         Ok(reg) => {
             let rr = reg.rigid().r;
-            assert!((rr.determinant() - 1.0).abs() < 1e-9 && (rr * rr.transpose() - biequi::nalgebra::Matrix3::identity()).norm() < 1e-9);
+            assert!(
+                (rr.determinant() - 1.0).abs() < 1e-9
+                    && (rr * rr.transpose() - biequi::nalgebra::Matrix3::identity()).norm() < 1e-9
+            );
         }
         Err(Error::NoCorrespondences { .. }) => {}
         Err(e) => panic!("planar cloud rejected: {e}"),
@@ -81,10 +132,15 @@ fn far_from_origin_is_exact() {
     let (x, y) = common::room_pair(8000, 3);
     let base = r.register(&x, &y).unwrap();
     let o = [1.0e7, -2.0e7, 3.0e7];
-    let shift = |p: &[[f64; 3]]| -> Vec<[f64; 3]> { p.iter().map(|q| [q[0] + o[0], q[1] + o[1], q[2] + o[2]]).collect() };
+    let shift =
+        |p: &[[f64; 3]]| -> Vec<[f64; 3]> { p.iter().map(|q| [q[0] + o[0], q[1] + o[1], q[2] + o[2]]).collect() };
     let far = r.register(&shift(&x), &shift(&y)).unwrap();
     let key = |g: &biequi::Registration| {
-        let mut v = g.correspondences.iter().map(|c| (c.ref_index, c.src_index)).collect::<Vec<_>>();
+        let mut v = g
+            .correspondences
+            .iter()
+            .map(|c| (c.ref_index, c.src_index))
+            .collect::<Vec<_>>();
         v.sort();
         v
     };
@@ -98,7 +154,8 @@ fn far_from_origin_is_exact() {
     for q in &y {
         let a = tb.apply(q);
         let b = tf.apply(&[q[0] + o[0], q[1] + o[1], q[2] + o[2]]);
-        worst = worst.max(((b[0] - o[0] - a[0]).powi(2) + (b[1] - o[1] - a[1]).powi(2) + (b[2] - o[2] - a[2]).powi(2)).sqrt());
+        worst = worst
+            .max(((b[0] - o[0] - a[0]).powi(2) + (b[1] - o[1] - a[1]).powi(2) + (b[2] - o[2] - a[2]).powi(2)).sqrt());
     }
     let dr = common::deviation(&tb, &biequi::Rigid { r: tf.r, t: tb.t }).0;
     eprintln!("1e7 offset: rotation deviation {dr:.3e} rad, worst displacement of a source point {worst:.3e} m");
@@ -125,14 +182,26 @@ fn voxel_scaling_is_exact() {
 fn invalid_options_and_no_correspondences() {
     let r = registrar();
     let (x, y) = common::room_pair(6000, 1);
-    assert!(matches!(r.register_with(&x, &y, &RegisterOptions::default().with_threads(0)), Err(Error::InvalidOptions(_))));
-    assert!(matches!(r.register_with(&x, &y, &RegisterOptions::default().with_voxel_size(-1.0)), Err(Error::InvalidOptions(_))));
-    assert!(matches!(r.register_with(&x, &y, &RegisterOptions::default().with_acceptance_radius(f64::NAN)), Err(Error::InvalidOptions(_))));
+    assert!(matches!(
+        r.register_with(&x, &y, &RegisterOptions::default().with_threads(0)),
+        Err(Error::InvalidOptions(_))
+    ));
+    assert!(matches!(
+        r.register_with(&x, &y, &RegisterOptions::default().with_voxel_size(-1.0)),
+        Err(Error::InvalidOptions(_))
+    ));
+    assert!(matches!(
+        r.register_with(&x, &y, &RegisterOptions::default().with_acceptance_radius(f64::NAN)),
+        Err(Error::InvalidOptions(_))
+    ));
     // a model whose confidence threshold no score reaches
     let mut cfg = ModelConfig::tiny();
     cfg.fine_confidence = 1.5;
     let strict = Registrar::new(&ModelWeights::random(&cfg, 5)).unwrap();
-    assert!(matches!(strict.register(&x, &y), Err(Error::NoCorrespondences { found: 0 })));
+    assert!(matches!(
+        strict.register(&x, &y),
+        Err(Error::NoCorrespondences { found: 0 })
+    ));
 }
 
 fn meta(cfg: &ModelConfig) -> HashMap<String, String> {
@@ -152,19 +221,31 @@ fn bad_weight_files() {
         Err(Error::Weights(w)) => w,
         other => panic!("expected a weights error, got {other:?}"),
     };
-    assert!(matches!(err(b"not a safetensors file".to_vec()), WeightsError::Parse(_)));
+    assert!(matches!(
+        err(b"not a safetensors file".to_vec()),
+        WeightsError::Parse(_)
+    ));
     let mut m = meta(&cfg);
     m.insert("format_version".into(), "2".into());
     assert!(matches!(err(ModelWeights::serialize_raw(&t, m)), WeightsError::FormatVersion { found } if found == "2"));
     let mut m = meta(&cfg);
     m.insert("architecture".into(), "geotransformer".into());
-    assert!(matches!(err(ModelWeights::serialize_raw(&t, m)), WeightsError::Architecture { .. }));
+    assert!(matches!(
+        err(ModelWeights::serialize_raw(&t, m)),
+        WeightsError::Architecture { .. }
+    ));
     let mut m = meta(&cfg);
     m.remove("config");
-    assert!(matches!(err(ModelWeights::serialize_raw(&t, m)), WeightsError::MissingMetadata("config")));
+    assert!(matches!(
+        err(ModelWeights::serialize_raw(&t, m)),
+        WeightsError::MissingMetadata("config")
+    ));
     let mut m = meta(&cfg);
     m.insert("config".into(), "{\"voxel_size\": 0.025}".into());
-    assert!(matches!(err(ModelWeights::serialize_raw(&t, m)), WeightsError::Config(_)));
+    assert!(matches!(
+        err(ModelWeights::serialize_raw(&t, m)),
+        WeightsError::Config(_)
+    ));
     // missing tensor
     let mut t2 = t.clone();
     t2.remove("transformer.blocks.0.pair_attn.phi_norm.weight");
@@ -173,7 +254,10 @@ fn bad_weight_files() {
     // wrong shape (a small config's tensor in a tiny file)
     let mut t3 = t.clone();
     let big = ModelWeights::random_tensors(&ModelConfig::small(), 1);
-    t3.insert("backbone.levels.1.down.sca_nbr.weight".into(), big["backbone.levels.1.down.sca_nbr.weight"].clone());
+    t3.insert(
+        "backbone.levels.1.down.sca_nbr.weight".into(),
+        big["backbone.levels.1.down.sca_nbr.weight"].clone(),
+    );
     match err(ModelWeights::serialize_raw(&t3, meta(&cfg))) {
         WeightsError::ShapeMismatch { name, expected, got } => {
             assert_eq!(name, "backbone.levels.1.down.sca_nbr.weight");
@@ -189,7 +273,12 @@ fn bad_weight_files() {
     // NaN weight
     let mut t5 = t.clone();
     t5.get_mut("fine.gram.bias").unwrap().data[0] = f32::NAN;
-    assert!(matches!(err(ModelWeights::serialize_raw(&t5, meta(&cfg))), WeightsError::NonFiniteTensor { name } if name == "fine.gram.bias"));
+    assert!(
+        matches!(err(ModelWeights::serialize_raw(&t5, meta(&cfg))), WeightsError::NonFiniteTensor { name } if name == "fine.gram.bias")
+    );
     // missing file
-    assert!(matches!(Registrar::from_file("/nonexistent/model.safetensors"), Err(Error::Io(_))));
+    assert!(matches!(
+        Registrar::from_file("/nonexistent/model.safetensors"),
+        Err(Error::Io(_))
+    ));
 }

@@ -45,7 +45,9 @@ fn check_pose(
 ) {
     let xr = transform(t1, x);
     let yr = transform(t2, y);
-    let r = reg.register_with(&xr, &yr, opts).unwrap_or_else(|e| panic!("{what}: {e}"));
+    let r = reg
+        .register_with(&xr, &yr, opts)
+        .unwrap_or_else(|e| panic!("{what}: {e}"));
     let expected = t1.compose(&base.rigid()).compose(&t2.inverse());
     let (dr, dt) = deviation(&r.rigid(), &expected);
     worst.poses += 1;
@@ -58,7 +60,11 @@ fn check_pose(
         sb.sort();
         if sa != sb {
             worst.changed += 1;
-            eprintln!("{what}: correspondence set changed ({} vs {}), deviation {dr:.3e} rad", a.len(), b.len());
+            eprintln!(
+                "{what}: correspondence set changed ({} vs {}), deviation {dr:.3e} rad",
+                a.len(),
+                b.len()
+            );
             return;
         }
         worst.reordered += 1;
@@ -77,20 +83,58 @@ fn check_pose(
 /// The protocol on one pair; returns the worst deviations.
 fn protocol(reg: &Registrar, x: &[[f64; 3]], y: &[[f64; 3]], random_pairs: usize, name: &str, strict: Strict) -> Worst {
     let opts = RegisterOptions::default();
-    let base = reg.register_with(x, y, &opts).unwrap_or_else(|e| panic!("{name}: base registration: {e}"));
+    let base = reg
+        .register_with(x, y, &opts)
+        .unwrap_or_else(|e| panic!("{name}: base registration: {e}"));
     assert!(base.correspondences.len() >= 3);
     let mut w = Worst::default();
     let id = Rigid::identity();
     for (k, rot) in protocol_rotations(54).iter().enumerate() {
-        let p = Rigid { r: *rot, t: Default::default() };
-        check_pose(reg, &opts, x, y, &base, &id, &p, &format!("{name} rotation {k} on source"), &mut w, strict);
-        check_pose(reg, &opts, x, y, &base, &p, &id, &format!("{name} rotation {k} on reference"), &mut w, strict);
+        let p = Rigid {
+            r: *rot,
+            t: Default::default(),
+        };
+        check_pose(
+            reg,
+            &opts,
+            x,
+            y,
+            &base,
+            &id,
+            &p,
+            &format!("{name} rotation {k} on source"),
+            &mut w,
+            strict,
+        );
+        check_pose(
+            reg,
+            &opts,
+            x,
+            y,
+            &base,
+            &p,
+            &id,
+            &format!("{name} rotation {k} on reference"),
+            &mut w,
+            strict,
+        );
     }
     let mut rng = SplitMix64::new(2024);
     for k in 0..random_pairs {
         let t1 = random_pose(&mut rng, 10.0);
         let t2 = random_pose(&mut rng, 10.0);
-        check_pose(reg, &opts, x, y, &base, &t1, &t2, &format!("{name} random pose pair {k}"), &mut w, strict);
+        check_pose(
+            reg,
+            &opts,
+            x,
+            y,
+            &base,
+            &t1,
+            &t2,
+            &format!("{name} random pose pair {k}"),
+            &mut w,
+            strict,
+        );
     }
     eprintln!(
         "{name}: {} poses, {} correspondences, worst deviation {:.3e} rad, {:.3e} m; {} reordered, {} changed",
@@ -101,7 +145,12 @@ fn protocol(reg: &Registrar, x: &[[f64; 3]], y: &[[f64; 3]], random_pairs: usize
         w.reordered,
         w.changed
     );
-    assert!(w.changed * 10 <= w.poses, "{name}: {} of {} poses changed correspondences", w.changed, w.poses);
+    assert!(
+        w.changed * 10 <= w.poses,
+        "{name}: {} of {} poses changed correspondences",
+        w.changed,
+        w.poses
+    );
     w
 }
 

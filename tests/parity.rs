@@ -29,7 +29,12 @@ impl Checker {
     fn close(&mut self, name: &str, got: &[f64], tol: f64) {
         let Some(g) = self.get(name).cloned() else { return };
         if g.data.len() != got.len() {
-            self.failures.push(format!("{name}: {} values in golden (shape {:?}), {} in Rust", g.data.len(), g.shape, got.len()));
+            self.failures.push(format!(
+                "{name}: {} values in golden (shape {:?}), {} in Rust",
+                g.data.len(),
+                g.shape,
+                got.len()
+            ));
             return;
         }
         let mut worst = (0.0f64, 0usize);
@@ -60,7 +65,11 @@ impl Checker {
             self.passed.push(format!("{name}: {} indices identical", gi.len()));
             return;
         }
-        let first = gi.iter().zip(got).position(|(a, b)| a != b).unwrap_or(gi.len().min(got.len()));
+        let first = gi
+            .iter()
+            .zip(got)
+            .position(|(a, b)| a != b)
+            .unwrap_or(gi.len().min(got.len()));
         self.failures.push(format!(
             "{name}: indices differ (reference {} values, rust {}); first difference at {first}: reference {:?} vs rust {:?}",
             gi.len(),
@@ -80,7 +89,11 @@ fn parity_with_reference_golden_vectors() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden");
     let (wp, gp) = (dir.join("tiny.safetensors"), dir.join("golden.safetensors"));
     if !wp.exists() || !gp.exists() {
-        eprintln!("SKIP parity: {} or {} missing (run `python -m biequi_ref.golden`)", wp.display(), gp.display());
+        eprintln!(
+            "SKIP parity: {} or {} missing (run `python -m biequi_ref.golden`)",
+            wp.display(),
+            gp.display()
+        );
         return;
     }
     let reg = Registrar::from_file(&wp).expect("golden weights load");
@@ -89,9 +102,15 @@ fn parity_with_reference_golden_vectors() {
     let pts = |t: &AnyTensor| -> Vec<[f64; 3]> { t.data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() };
     let x = pts(&golden["ref.points"]);
     let y = pts(&golden["src.points"]);
-    let (result, trace) = reg.register_traced(&x, &y, &RegisterOptions::default()).expect("registration runs");
+    let (result, trace) = reg
+        .register_traced(&x, &y, &RegisterOptions::default())
+        .expect("registration runs");
     let cfg = reg.config().clone();
-    let mut ck = Checker { golden, failures: vec![], passed: vec![] };
+    let mut ck = Checker {
+        golden,
+        failures: vec![],
+        passed: vec![],
+    };
     for (c, name) in ["ref", "src"].iter().enumerate() {
         let ct = &trace.clouds[c];
         for l in 0..cfg.num_levels {
@@ -99,11 +118,19 @@ fn parity_with_reference_golden_vectors() {
             ck.exact(&format!("{name}.level{l}.indices"), &idx);
             let f = &ct.backbone.encoder[l];
             ck.close(&format!("{name}.level{l}.scalars"), &f32s(&f.s), FEAT_TOL);
-            ck.close(&format!("{name}.level{l}.vectors"), &f32s(&vectors_to_nc3(&f.v, f.cv)), FEAT_TOL);
+            ck.close(
+                &format!("{name}.level{l}.vectors"),
+                &f32s(&vectors_to_nc3(&f.v, f.cv)),
+                FEAT_TOL,
+            );
         }
         let d = ct.backbone.dense(&cfg);
         ck.close(&format!("{name}.dense.scalars"), &f32s(&d.s), FEAT_TOL);
-        ck.close(&format!("{name}.dense.vectors"), &f32s(&vectors_to_nc3(&d.v, d.cv)), FEAT_TOL);
+        ck.close(
+            &format!("{name}.dense.vectors"),
+            &f32s(&vectors_to_nc3(&d.v, d.cv)),
+            FEAT_TOL,
+        );
         ck.close(&format!("{name}.fine_features"), &f32s(&ct.fine_features), FEAT_TOL);
         let mut pat = Vec::new();
         for p in &ct.patches {
@@ -112,20 +139,52 @@ fn parity_with_reference_golden_vectors() {
             }
         }
         ck.exact(&format!("{name}.patches"), &pat);
-        ck.close(&format!("{name}.geo_embedding"), &f32s(&trace.transformer.geo[c]), FEAT_TOL);
+        ck.close(
+            &format!("{name}.geo_embedding"),
+            &f32s(&trace.transformer.geo[c]),
+            FEAT_TOL,
+        );
         for (b, blk) in trace.transformer.blocks.iter().enumerate() {
             ck.close(&format!("{name}.block{b}.scalars"), &f32s(&blk[c].s), FEAT_TOL);
-            ck.close(&format!("{name}.block{b}.vectors"), &f32s(&vectors_to_nc3(&blk[c].v, blk[c].cv)), FEAT_TOL);
+            ck.close(
+                &format!("{name}.block{b}.vectors"),
+                &f32s(&vectors_to_nc3(&blk[c].v, blk[c].cv)),
+                FEAT_TOL,
+            );
         }
         ck.close(&format!("{name}.coarse_features"), &f32s(&ct.coarse_features), FEAT_TOL);
     }
-    ck.exact("coarse.ref", &trace.coarse.iter().map(|m| m.ref_idx as i64).collect::<Vec<_>>());
-    ck.exact("coarse.src", &trace.coarse.iter().map(|m| m.src_idx as i64).collect::<Vec<_>>());
-    ck.close("coarse.scores", &trace.coarse.iter().map(|m| m.score as f64).collect::<Vec<_>>(), FEAT_TOL);
-    ck.close("fine.pair0.log_p", &f32s(trace.pair0_log_p.as_deref().unwrap_or(&[])), FEAT_TOL);
-    ck.exact("fine.ref", &trace.fine.iter().map(|m| m.ref_idx as i64).collect::<Vec<_>>());
-    ck.exact("fine.src", &trace.fine.iter().map(|m| m.src_idx as i64).collect::<Vec<_>>());
-    ck.close("fine.scores", &trace.fine.iter().map(|m| m.score as f64).collect::<Vec<_>>(), FEAT_TOL);
+    ck.exact(
+        "coarse.ref",
+        &trace.coarse.iter().map(|m| m.ref_idx as i64).collect::<Vec<_>>(),
+    );
+    ck.exact(
+        "coarse.src",
+        &trace.coarse.iter().map(|m| m.src_idx as i64).collect::<Vec<_>>(),
+    );
+    ck.close(
+        "coarse.scores",
+        &trace.coarse.iter().map(|m| m.score as f64).collect::<Vec<_>>(),
+        FEAT_TOL,
+    );
+    ck.close(
+        "fine.pair0.log_p",
+        &f32s(trace.pair0_log_p.as_deref().unwrap_or(&[])),
+        FEAT_TOL,
+    );
+    ck.exact(
+        "fine.ref",
+        &trace.fine.iter().map(|m| m.ref_idx as i64).collect::<Vec<_>>(),
+    );
+    ck.exact(
+        "fine.src",
+        &trace.fine.iter().map(|m| m.src_idx as i64).collect::<Vec<_>>(),
+    );
+    ck.close(
+        "fine.scores",
+        &trace.fine.iter().map(|m| m.score as f64).collect::<Vec<_>>(),
+        FEAT_TOL,
+    );
     let t: Vec<f64> = result.t_ref_src.iter().flatten().copied().collect();
     ck.close("transform", &t, TRANSFORM_TOL);
     for p in &ck.passed {
@@ -134,5 +193,10 @@ fn parity_with_reference_golden_vectors() {
     for f in &ck.failures {
         eprintln!("FAIL {f}");
     }
-    assert!(ck.failures.is_empty(), "{} parity stage(s) failed:\n{}", ck.failures.len(), ck.failures.join("\n"));
+    assert!(
+        ck.failures.is_empty(),
+        "{} parity stage(s) failed:\n{}",
+        ck.failures.len(),
+        ck.failures.join("\n")
+    );
 }

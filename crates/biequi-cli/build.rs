@@ -17,7 +17,9 @@ fn main() {
         None => file.is_file().then_some(file),
     };
     if let Some(f) = chosen {
-        let f = f.canonicalize().unwrap_or_else(|e| panic!("BIEQUI_EMBED_WEIGHTS {}: {e}", f.display()));
+        let f = f
+            .canonicalize()
+            .unwrap_or_else(|e| panic!("BIEQUI_EMBED_WEIGHTS {}: {e}", f.display()));
         println!("cargo::rerun-if-changed={}", f.display());
         println!("cargo::rustc-cfg=biequi_embedded_weights");
         println!("cargo::rustc-env=BIEQUI_EMBEDDED_WEIGHTS_PATH={}", f.display());

@@ -1,8 +1,8 @@
 //! Shared helpers of the integration tests: a synthetic structured scene, crops, poses, metrics.
 #![allow(dead_code)]
 
-use biequi::{Rigid, SplitMix64};
 use biequi::nalgebra::{Matrix3, Rotation3, Unit, Vector3};
+use biequi::{Rigid, SplitMix64};
 
 #[allow(unused_imports)]
 pub use biequi::synthetic::{crop, room, room_pair, room_pair_radius};
@@ -31,8 +31,15 @@ pub fn random_axis(r: &mut SplitMix64) -> Vector3<f64> {
 pub fn random_pose(r: &mut SplitMix64, t_range: f64) -> Rigid {
     let axis = random_axis(r);
     let angle = r.uniform() * std::f64::consts::PI * 2.0;
-    let t = Vector3::new(r.uniform() * 2.0 - 1.0, r.uniform() * 2.0 - 1.0, r.uniform() * 2.0 - 1.0) * t_range;
-    Rigid { r: rotation(axis, angle), t }
+    let t = Vector3::new(
+        r.uniform() * 2.0 - 1.0,
+        r.uniform() * 2.0 - 1.0,
+        r.uniform() * 2.0 - 1.0,
+    ) * t_range;
+    Rigid {
+        r: rotation(axis, angle),
+        t,
+    }
 }
 
 /// The seed paper's 27 rotations: 9 seeded uniform axes × 3 seeded uniform angles each.
@@ -77,7 +84,10 @@ pub fn shared_3dmatch_pairs() -> Vec<(String, Vec<[f64; 3]>, Vec<[f64; 3]>, [[f6
         for i in 0..16 {
             m[i / 4][i % 4] = t[i];
         }
-        match (biequi::io::read_ply(root.join(f[3])), biequi::io::read_ply(root.join(f[2]))) {
+        match (
+            biequi::io::read_ply(root.join(f[3])),
+            biequi::io::read_ply(root.join(f[2])),
+        ) {
             (Ok(r), Ok(s)) => out.push((f[0].to_string(), r, s, m)),
             (e1, e2) => eprintln!("SKIP pair {}: {:?} {:?}", f[0], e1.err(), e2.err()),
         }

@@ -34,7 +34,10 @@ pub struct Thresholds {
 
 impl Default for Thresholds {
     fn default() -> Self {
-        Self { rmse: 0.2, inlier_radius: 0.1 }
+        Self {
+            rmse: 0.2,
+            inlier_radius: 0.1,
+        }
     }
 }
 
@@ -42,7 +45,9 @@ fn parse_poses(s: &str) -> Result<usize, String> {
     match s {
         "1" => Ok(1),
         "54" => Ok(54),
-        _ => Err(format!("{s}: 1 (canonical only) or 54 (the rotation-robustness protocol)")),
+        _ => Err(format!(
+            "{s}: 1 (canonical only) or 54 (the rotation-robustness protocol)"
+        )),
     }
 }
 
@@ -109,13 +114,25 @@ fn fibonacci_axes(n: usize) -> Vec<[f64; 3]> {
 /// Pose 0 (canonical) and, for `n = 54`, the 54 rotated configurations.
 pub fn poses(n: usize) -> Vec<Pose> {
     let id = metrics::rotation([0.0, 0.0, 1.0], 0.0);
-    let mut out = vec![Pose { id: 0, rotated: "none", axis: [0.0, 0.0, 1.0], angle_deg: 0.0, r: id }];
+    let mut out = vec![Pose {
+        id: 0,
+        rotated: "none",
+        axis: [0.0, 0.0, 1.0],
+        angle_deg: 0.0,
+        r: id,
+    }];
     if n == 54 {
         for rotated in ["source", "reference"] {
             for axis in fibonacci_axes(9) {
                 for angle_deg in [90.0, 180.0, 270.0] {
                     let r = metrics::rotation(axis, f64::to_radians(angle_deg));
-                    out.push(Pose { id: out.len(), rotated, axis, angle_deg, r });
+                    out.push(Pose {
+                        id: out.len(),
+                        rotated,
+                        axis,
+                        angle_deg,
+                        r,
+                    });
                 }
             }
         }
@@ -162,7 +179,13 @@ pub fn summarise(scene: &str, outcomes: &[Vec<Outcome>]) -> Summary {
     let canon: Vec<&Outcome> = outcomes.iter().map(|o| &o[0]).collect();
     let ok: Vec<&&Outcome> = canon.iter().filter(|o| o.success).collect();
     let rotated = outcomes.first().is_some_and(|o| o.len() > 1);
-    let over = |f: &dyn Fn(&[Outcome]) -> f64| if rotated { mean(outcomes.iter().map(|o| f(&o[1..]))) } else { None };
+    let over = |f: &dyn Fn(&[Outcome]) -> f64| {
+        if rotated {
+            mean(outcomes.iter().map(|o| f(&o[1..])))
+        } else {
+            None
+        }
+    };
     Summary {
         scene: scene.to_string(),
         pairs: outcomes.len(),
@@ -211,9 +234,19 @@ fn scene_pairs(bench_dir: &Path, all: bool) -> anyhow::Result<Vec<Pair>> {
     let mut out = Vec::new();
     for r in log.into_iter().filter(|r| all || r.j > r.i + 1) {
         let m = *info.get(&(r.i, r.j)).ok_or_else(|| {
-            input_error(format!("{}: no record for pair {} {}", bench_dir.join("gt.info").display(), r.i, r.j))
+            input_error(format!(
+                "{}: no record for pair {} {}",
+                bench_dir.join("gt.info").display(),
+                r.i,
+                r.j
+            ))
         })?;
-        out.push(Pair { i: r.i, j: r.j, gt: r.m, info: m });
+        out.push(Pair {
+            i: r.i,
+            j: r.j,
+            gt: r.m,
+            info: m,
+        });
     }
     Ok(out)
 }
@@ -239,7 +272,13 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let bench_root = a.dir.join("benchmarks").join(&a.benchmark);
     let frag_root = a.dir.join("fragments");
     let mut scenes: Vec<String> = std::fs::read_dir(&bench_root)
-        .map_err(|e| input_error(format!("{}: {e} (expected DIR/benchmarks/{}/<scene>/gt.log)", bench_root.display(), a.benchmark)))?
+        .map_err(|e| {
+            input_error(format!(
+                "{}: {e} (expected DIR/benchmarks/{}/<scene>/gt.log)",
+                bench_root.display(),
+                a.benchmark
+            ))
+        })?
         .filter_map(|e| e.ok())
         .filter(|e| e.path().join("gt.log").is_file())
         .map(|e| e.file_name().to_string_lossy().into_owned())
@@ -276,19 +315,27 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         per_scene.push((s.clone(), p));
     }
     if total == 0 {
-        let hint = if a.all_pairs { "" } else { " with j − i > 1 (consecutive pairs do not count; --all-pairs scores them)" };
+        let hint = if a.all_pairs {
+            ""
+        } else {
+            " with j − i > 1 (consecutive pairs do not count; --all-pairs scores them)"
+        };
         return Err(input_error(format!("{}: no pair to score{hint}", bench_root.display())));
     }
     let mut csv = match &a.csv {
         Some(f) => {
-            let mut w = std::io::BufWriter::new(std::fs::File::create(f).map_err(|e| input_error(format!("{}: {e}", f.display())))?);
+            let mut w = std::io::BufWriter::new(
+                std::fs::File::create(f).map_err(|e| input_error(format!("{}: {e}", f.display())))?,
+            );
             writeln!(w, "benchmark,scene,i,j,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,seconds,status")?;
             Some(w)
         }
         None => None,
     };
     let pb = ProgressBar::new((total * poses.len()) as u64);
-    pb.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} registrations {msg} [{elapsed_precise} < {eta}]").unwrap());
+    pb.set_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} registrations {msg} [{elapsed_precise} < {eta}]").unwrap(),
+    );
     let mut summaries = Vec::new();
     for (scene, pairs) in &per_scene {
         if pairs.is_empty() {
@@ -319,7 +366,11 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         // Back to the original frames: x = Rx⁻¹ x', y' = Ry y  ⇒  T = Rx⁻¹ · T' · Ry.
                         let est = metrics::mul(&metrics::inv(&rx), &metrics::mul(&r.t_ref_src, &ry));
                         let error = metrics::transform_error(&pair.gt, &est, &pair.info);
-                        let ir = metrics::inlier_ratio(&pair.gt, r.correspondences.iter().map(|c| (x[c.ref_index], y[c.src_index])), radius);
+                        let ir = metrics::inlier_ratio(
+                            &pair.gt,
+                            r.correspondences.iter().map(|c| (x[c.ref_index], y[c.src_index])),
+                            radius,
+                        );
                         Outcome {
                             success: error < rmse * rmse,
                             error,
@@ -341,14 +392,31 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         seconds: 0.0,
                         status: e.to_string(),
                     },
-                    Err(e) => return Err(e).with_context(|| format!("{scene}: pair {} {}, pose {}", pair.i, pair.j, pose.id)),
+                    Err(e) => {
+                        return Err(e).with_context(|| format!("{scene}: pair {} {}, pose {}", pair.i, pair.j, pose.id))
+                    }
                 };
                 if let Some(w) = csv.as_mut() {
                     writeln!(
                         w,
                         "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{:.4},{}",
-                        a.benchmark, csv_field(scene), pair.i, pair.j, pose.id, pose.rotated, pose.axis[0], pose.axis[1], pose.axis[2],
-                        pose.angle_deg, o.success as u8, o.error, o.rre_deg, o.rte, o.inlier_ratio, o.num_correspondences, o.seconds,
+                        a.benchmark,
+                        csv_field(scene),
+                        pair.i,
+                        pair.j,
+                        pose.id,
+                        pose.rotated,
+                        pose.axis[0],
+                        pose.axis[1],
+                        pose.axis[2],
+                        pose.angle_deg,
+                        o.success as u8,
+                        o.error,
+                        o.rre_deg,
+                        o.rte,
+                        o.inlier_ratio,
+                        o.num_correspondences,
+                        o.seconds,
                         csv_field(&o.status)
                     )?;
                 }
@@ -372,11 +440,21 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&j)?);
         return Ok(());
     }
-    println!("{} on {} ({label}); success: eᵀΣe/Σ₀₀ < {rmse}²; IR radius {radius}", a.benchmark, a.dir.display());
+    println!(
+        "{} on {} ({label}); success: eᵀΣe/Σ₀₀ < {rmse}²; IR radius {radius}",
+        a.benchmark,
+        a.dir.display()
+    );
     let rot = a.poses > 1;
-    let mut head = format!("{:<28} {:>6} {:>7} {:>8} {:>8} {:>7}", "scene", "pairs", "RR %", "RRE °", "RTE", "IR %");
+    let mut head = format!(
+        "{:<28} {:>6} {:>7} {:>8} {:>8} {:>7}",
+        "scene", "pairs", "RR %", "RRE °", "RTE", "IR %"
+    );
     if rot {
-        head += &format!(" {:>9} {:>11} {:>9} {:>11}", "MeanRR %", "RobustRR %", "MeanIR %", "RobustIR %");
+        head += &format!(
+            " {:>9} {:>11} {:>9} {:>11}",
+            "MeanRR %", "RobustRR %", "MeanIR %", "RobustIR %"
+        );
     }
     head += &format!(" {:>8}", "s/reg");
     println!("{head}");
@@ -391,7 +469,13 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             fmt_pct(Some(s.inlier_ratio))
         );
         if rot {
-            line += &format!(" {:>9} {:>11} {:>9} {:>11}", fmt_pct(s.mean_rr), fmt_pct(s.robust_rr), fmt_pct(s.mean_ir), fmt_pct(s.robust_ir));
+            line += &format!(
+                " {:>9} {:>11} {:>9} {:>11}",
+                fmt_pct(s.mean_rr),
+                fmt_pct(s.robust_rr),
+                fmt_pct(s.mean_ir),
+                fmt_pct(s.robust_ir)
+            );
         }
         line += &format!(" {:>8.3}", s.seconds_per_registration);
         println!("{line}");
@@ -407,7 +491,16 @@ mod tests {
     use super::*;
 
     fn o(success: bool, ir: f64) -> Outcome {
-        Outcome { success, error: 0.0, rre_deg: 1.0, rte: 0.1, inlier_ratio: ir, num_correspondences: 10, seconds: 1.0, status: "ok".into() }
+        Outcome {
+            success,
+            error: 0.0,
+            rre_deg: 1.0,
+            rte: 0.1,
+            inlier_ratio: ir,
+            num_correspondences: 10,
+            seconds: 1.0,
+            status: "ok".into(),
+        }
     }
 
     #[test]
@@ -417,11 +510,16 @@ mod tests {
         assert_eq!(p.iter().filter(|p| p.rotated == "source").count(), 27);
         assert_eq!(p.iter().filter(|p| p.rotated == "reference").count(), 27);
         let axes = fibonacci_axes(9);
-        assert!(axes.iter().all(|a| ((a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt() - 1.0).abs() < 1e-12));
+        assert!(axes
+            .iter()
+            .all(|a| ((a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt() - 1.0).abs() < 1e-12));
         // 27 distinct rotations
         for a in 1..28 {
             for b in a + 1..28 {
-                let d: f64 = (0..3).flat_map(|r| (0..3).map(move |c| (r, c))).map(|(r, c)| (p[a].r[r][c] - p[b].r[r][c]).abs()).sum();
+                let d: f64 = (0..3)
+                    .flat_map(|r| (0..3).map(move |c| (r, c)))
+                    .map(|(r, c)| (p[a].r[r][c] - p[b].r[r][c]).abs())
+                    .sum();
                 assert!(d > 1e-3, "poses {a} and {b} coincide");
             }
         }
@@ -449,8 +547,19 @@ mod tests {
     #[test]
     fn rotated_estimate_maps_back() {
         // A perfect estimate on rotated inputs maps back to the ground truth.
-        let gt = metrics::mul(&metrics::rotation([1.0, 2.0, 0.5], 0.8), &[[1.0, 0.0, 0.0, 0.3], [0.0, 1.0, 0.0, -0.2], [0.0, 0.0, 1.0, 1.5], [0.0, 0.0, 0.0, 1.0]]);
-        let (rx, ry) = (metrics::rotation([0.0, 1.0, 1.0], 2.0), metrics::rotation([1.0, 0.0, 0.0], 3.0));
+        let gt = metrics::mul(
+            &metrics::rotation([1.0, 2.0, 0.5], 0.8),
+            &[
+                [1.0, 0.0, 0.0, 0.3],
+                [0.0, 1.0, 0.0, -0.2],
+                [0.0, 0.0, 1.0, 1.5],
+                [0.0, 0.0, 0.0, 1.0],
+            ],
+        );
+        let (rx, ry) = (
+            metrics::rotation([0.0, 1.0, 1.0], 2.0),
+            metrics::rotation([1.0, 0.0, 0.0], 3.0),
+        );
         let est_rot = metrics::mul(&rx, &metrics::mul(&gt, &metrics::inv(&ry)));
         let back = metrics::mul(&metrics::inv(&rx), &metrics::mul(&est_rot, &ry));
         let mut info = [[0.0; 6]; 6];

@@ -16,9 +16,13 @@ use clap::{Args, Parser, Subcommand};
 
 /// Global point-cloud registration with a bi-equivariant transformer (BiEquiFormer), on the CPU.
 #[derive(Parser, Debug)]
-#[command(name = "biequi", version, after_help = "\
+#[command(
+    name = "biequi",
+    version,
+    after_help = "\
 Exit codes: 0 success, 2 usage or input error, 1 otherwise.
-Point cloud files: .ply (ascii, binary little/big endian), .pcd (ascii, binary), .xyz/.txt/.csv, .npy (N×3).")]
+Point cloud files: .ply (ascii, binary little/big endian), .pcd (ascii, binary), .xyz/.txt/.csv, .npy (N×3)."
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -101,7 +105,10 @@ pub fn init_threads(threads: Option<usize>) -> anyhow::Result<()> {
         if n == 0 {
             return Err(input_error("--threads must be at least 1"));
         }
-        rayon::ThreadPoolBuilder::new().num_threads(n).build_global().map_err(|e| anyhow::anyhow!("thread pool: {e}"))?;
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .map_err(|e| anyhow::anyhow!("thread pool: {e}"))?;
     }
     Ok(())
 }
@@ -135,7 +142,12 @@ mod tests {
     fn exit_codes() {
         let core = |e: biequi_core::Error| Err::<(), _>(e).context("registering a onto b").unwrap_err();
         assert_eq!(exit_code(&core(biequi_core::Error::NoCorrespondences { found: 2 })), 1);
-        assert_eq!(exit_code(&core(biequi_core::Error::EmptyCloud { cloud: biequi_core::Cloud::Source })), 2);
+        assert_eq!(
+            exit_code(&core(biequi_core::Error::EmptyCloud {
+                cloud: biequi_core::Cloud::Source
+            })),
+            2
+        );
         assert_eq!(exit_code(&core(biequi_core::Error::InvalidOptions("x".into()))), 2);
         assert_eq!(exit_code(&input_error("bad")), 2);
         let io = biequi_io::IoError::UnknownFormat { path: "a.bin".into() };

@@ -10,8 +10,10 @@ use crate::input_error;
 
 /// The weight file embedded at build time (see build.rs): `(file name, bytes)`.
 #[cfg(biequi_embedded_weights)]
-pub const EMBEDDED: Option<(&str, &[u8])> =
-    Some((env!("BIEQUI_EMBEDDED_WEIGHTS_NAME"), include_bytes!(env!("BIEQUI_EMBEDDED_WEIGHTS_PATH"))));
+pub const EMBEDDED: Option<(&str, &[u8])> = Some((
+    env!("BIEQUI_EMBEDDED_WEIGHTS_NAME"),
+    include_bytes!(env!("BIEQUI_EMBEDDED_WEIGHTS_PATH")),
+));
 /// No weight file was embedded (models/biequi-small.safetensors was absent at build time).
 #[cfg(not(biequi_embedded_weights))]
 pub const EMBEDDED: Option<(&str, &[u8])> = None;
@@ -59,17 +61,27 @@ struct Header {
 fn read_header(bytes: &[u8]) -> Result<Header, String> {
     let n = bytes.get(..8).ok_or("shorter than 8 bytes")?;
     let n = u64::from_le_bytes(n.try_into().unwrap()) as usize;
-    let h = bytes.get(8..8usize.saturating_add(n)).ok_or_else(|| format!("header of {n} bytes runs past the end"))?;
+    let h = bytes
+        .get(8..8usize.saturating_add(n))
+        .ok_or_else(|| format!("header of {n} bytes runs past the end"))?;
     let v: serde_json::Value = serde_json::from_slice(h).map_err(|e| format!("header is not JSON: {e}"))?;
     let obj = v.as_object().ok_or("header is not a JSON object")?;
-    let mut out = Header { metadata: Default::default(), tensors: 0, parameters: 0, dtypes: Default::default() };
+    let mut out = Header {
+        metadata: Default::default(),
+        tensors: 0,
+        parameters: 0,
+        dtypes: Default::default(),
+    };
     for (k, t) in obj {
         if k == "__metadata__" {
             out.metadata = t.as_object().cloned().unwrap_or_default();
             continue;
         }
         out.tensors += 1;
-        let shape = t.get("shape").and_then(|s| s.as_array()).ok_or_else(|| format!("tensor {k} has no shape"))?;
+        let shape = t
+            .get("shape")
+            .and_then(|s| s.as_array())
+            .ok_or_else(|| format!("tensor {k} has no shape"))?;
         out.parameters += shape.iter().map(|d| d.as_u64().unwrap_or(0)).product::<u64>();
         if let Some(d) = t.get("dtype").and_then(|d| d.as_str()) {
             out.dtypes.insert(d.to_string());
@@ -107,12 +119,20 @@ pub fn info(a: InfoArgs) -> anyhow::Result<()> {
         println!("format_version  {}", meta_str("format_version").unwrap_or_else(na));
         println!("architecture    {}", meta_str("architecture").unwrap_or_else(na));
         println!("name            {}", meta_str("name").unwrap_or_else(na));
-        println!("tensors         {} ({})", h.tensors, h.dtypes.iter().cloned().collect::<Vec<_>>().join(", "));
+        println!(
+            "tensors         {} ({})",
+            h.tensors,
+            h.dtypes.iter().cloned().collect::<Vec<_>>().join(", ")
+        );
         println!("parameters      {}", h.parameters);
         for (k, v) in &h.metadata {
             if !matches!(k.as_str(), "format_version" | "architecture" | "name" | "config") {
                 let s = v.as_str().map(str::to_string).unwrap_or_else(|| v.to_string());
-                let s: String = if s.chars().count() > 200 { s.chars().take(200).collect::<String>() + "…" } else { s };
+                let s: String = if s.chars().count() > 200 {
+                    s.chars().take(200).collect::<String>() + "…"
+                } else {
+                    s
+                };
                 println!("{k:<15} {s}");
             }
         }
@@ -150,7 +170,10 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
             (ModelWeights::from_bytes(&b).with_context(|| l.clone())?.config, l)
         }
         (None, Some((name, b))) => (ModelWeights::from_bytes(b)?.config, format!("embedded {name}")),
-        (None, None) => (ModelConfig::small(), "ModelConfig::small (no embedded model in this build)".to_string()),
+        (None, None) => (
+            ModelConfig::small(),
+            "ModelConfig::small (no embedded model in this build)".to_string(),
+        ),
     };
     let threads = rayon::current_num_threads();
     let e = crate::eval::Thresholds::default();
@@ -172,16 +195,37 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
     }
     println!("# biequi defaults; model: {source}");
     println!("[register]");
-    println!("voxel_size = {:<18} # m: voxel size of the input (--voxel-size); every length below scales with it", cfg.voxel_size);
-    println!("num_correspondences = {:<9} # coarse top-K superpoint pairs", cfg.num_correspondences);
-    println!("sinkhorn_iterations = {:<9} # optimal-transport iterations per patch pair", cfg.sinkhorn_iterations);
-    println!("acceptance_radius = {:<11} # m: inlier radius of local-to-global registration", cfg.acceptance_radius);
-    println!("threads = {:<21} # all cores (--threads); results do not depend on it", threads);
+    println!(
+        "voxel_size = {:<18} # m: voxel size of the input (--voxel-size); every length below scales with it",
+        cfg.voxel_size
+    );
+    println!(
+        "num_correspondences = {:<9} # coarse top-K superpoint pairs",
+        cfg.num_correspondences
+    );
+    println!(
+        "sinkhorn_iterations = {:<9} # optimal-transport iterations per patch pair",
+        cfg.sinkhorn_iterations
+    );
+    println!(
+        "acceptance_radius = {:<11} # m: inlier radius of local-to-global registration",
+        cfg.acceptance_radius
+    );
+    println!(
+        "threads = {:<21} # all cores (--threads); results do not depend on it",
+        threads
+    );
     println!("[eval]");
     println!("benchmark = \"3DMatch\"             # or \"3DLoMatch\" (--benchmark)");
     println!("poses = 1                         # 54: the rotation-robustness protocol (--poses)");
-    println!("rmse_threshold = {:<14} # m: success when eᵀΣe/Σ₀₀ < rmse_threshold², scaled with --voxel-size", e.rmse);
-    println!("inlier_radius = {:<15} # m: a correspondence is an inlier within this of the ground truth", e.inlier_radius);
+    println!(
+        "rmse_threshold = {:<14} # m: success when eᵀΣe/Σ₀₀ < rmse_threshold², scaled with --voxel-size",
+        e.rmse
+    );
+    println!(
+        "inlier_radius = {:<15} # m: a correspondence is an inlier within this of the ground truth",
+        e.inlier_radius
+    );
     println!("[model]                           # fixed by the weight file");
     if let serde_json::Value::Object(m) = serde_json::to_value(&cfg)? {
         for (k, v) in m {

@@ -44,10 +44,17 @@ pub fn read_cloud(path: &Path, quiet: bool) -> anyhow::Result<Vec<[f64; 3]>> {
     let n = p.len();
     p.retain(|q| q.iter().all(|v| v.is_finite()));
     if p.len() < n && !quiet {
-        eprintln!("biequi: {}: dropped {} point(s) with non-finite coordinates", path.display(), n - p.len());
+        eprintln!(
+            "biequi: {}: dropped {} point(s) with non-finite coordinates",
+            path.display(),
+            n - p.len()
+        );
     }
     if p.is_empty() {
-        return Err(crate::input_error(format!("{}: no point has finite coordinates", path.display())));
+        return Err(crate::input_error(format!(
+            "{}: no point has finite coordinates",
+            path.display()
+        )));
     }
     Ok(p)
 }
@@ -70,7 +77,10 @@ pub fn timings_json(t: &Timings) -> serde_json::Value {
 
 fn print_matrix(t: &metrics::T4) {
     for row in t {
-        println!("  {}", row.iter().map(|v| format!("{v:>13.9}")).collect::<Vec<_>>().join(" "));
+        println!(
+            "  {}",
+            row.iter().map(|v| format!("{v:>13.9}")).collect::<Vec<_>>().join(" ")
+        );
     }
 }
 
@@ -121,7 +131,11 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
         });
         println!("{}", serde_json::to_string_pretty(&j)?);
     } else {
-        println!("T_ref_src (x_ref = R·x_src + t; maps {} into {}):", a.source.display(), a.reference.display());
+        println!(
+            "T_ref_src (x_ref = R·x_src + t; maps {} into {}):",
+            a.source.display(),
+            a.reference.display()
+        );
         print_matrix(&t);
         println!(
             "inliers       {} of {} correspondences ({:.1} %)",
@@ -129,7 +143,13 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
             r.correspondences.len(),
             100.0 * r.inlier_ratio
         );
-        println!("points        reference {}, source {}; superpoints {}, {}", x.len(), y.len(), r.num_superpoints[0], r.num_superpoints[1]);
+        println!(
+            "points        reference {}, source {}; superpoints {}, {}",
+            x.len(),
+            y.len(),
+            r.num_superpoints[0],
+            r.num_superpoints[1]
+        );
         let tm = &r.timings;
         println!(
             "time          {:.3} s (backbone {:.3}, transformer {:.3}, matching {:.3}, LGR {:.3}); reading {:.3} s, model load {:.3} s",

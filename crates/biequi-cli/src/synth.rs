@@ -41,7 +41,8 @@ pub fn run(a: SynthArgs) -> anyhow::Result<()> {
     let mut cfg = match &a.config {
         Some(f) => {
             let text = std::fs::read_to_string(f).map_err(|e| input_error(format!("{}: {e}", f.display())))?;
-            serde_json::from_str::<biequi_synth::SynthConfig>(&text).map_err(|e| input_error(format!("{}: {e}", f.display())))?
+            serde_json::from_str::<biequi_synth::SynthConfig>(&text)
+                .map_err(|e| input_error(format!("{}: {e}", f.display())))?
         }
         None => biequi_synth::SynthConfig::default(),
     };

@@ -13,7 +13,10 @@ fn tiny() -> PathBuf {
 }
 
 fn biequi(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_biequi")).args(args).output().expect("runs")
+    Command::new(env!("CARGO_BIN_EXE_biequi"))
+        .args(args)
+        .output()
+        .expect("runs")
 }
 
 fn s(p: &Path) -> &str {
@@ -39,7 +42,12 @@ fn input_error(o: &Output, needles: &[&str]) {
 fn golden() -> (Vec<[f64; 3]>, Vec<[f64; 3]>, [[f64; 4]; 4]) {
     let b = std::fs::read(root().join("tests/golden/golden.safetensors")).unwrap();
     let (t, _) = biequi_core::weights::read_any(&b).unwrap();
-    let pts = |k: &str| t[k].data.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect::<Vec<_>>();
+    let pts = |k: &str| {
+        t[k].data
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect::<Vec<_>>()
+    };
     let m = &t["transform"].data;
     let tf = std::array::from_fn(|r| std::array::from_fn(|c| m[4 * r + c]));
     (pts("ref.points"), pts("src.points"), tf)
@@ -73,33 +81,67 @@ fn missing_and_corrupt_inputs_exit_2_naming_the_file() {
     let (rp, _, _) = write_pair(d.path());
     let w = tiny();
     let missing = d.path().join("nope.ply");
-    input_error(&biequi(&["register", s(&rp), s(&missing), "--weights", s(&w)]), &["nope.ply", "No such file"]);
+    input_error(
+        &biequi(&["register", s(&rp), s(&missing), "--weights", s(&w)]),
+        &["nope.ply", "No such file"],
+    );
     // a truncated binary PLY
     let bytes = std::fs::read(&rp).unwrap();
     let cut = d.path().join("cut.ply");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
-    input_error(&biequi(&["register", s(&rp), s(&cut), "--weights", s(&w)]), &["cut.ply", "truncated after", "of 2000 vertices"]);
+    input_error(
+        &biequi(&["register", s(&rp), s(&cut), "--weights", s(&w)]),
+        &["cut.ply", "truncated after", "of 2000 vertices"],
+    );
     // a PLY without z
     let noz = d.path().join("noz.ply");
-    std::fs::write(&noz, "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n").unwrap();
-    input_error(&biequi(&["register", s(&noz), s(&rp), "--weights", s(&w)]), &["noz.ply", "no x/y/z"]);
+    std::fs::write(
+        &noz,
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n",
+    )
+    .unwrap();
+    input_error(
+        &biequi(&["register", s(&noz), s(&rp), "--weights", s(&w)]),
+        &["noz.ply", "no x/y/z"],
+    );
     // an unsupported PCD
     let pcd = d.path().join("c.pcd");
     std::fs::write(&pcd, "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA binary_compressed\n").unwrap();
-    input_error(&biequi(&["register", s(&pcd), s(&rp), "--weights", s(&w)]), &["c.pcd", "unsupported PCD DATA binary_compressed"]);
+    input_error(
+        &biequi(&["register", s(&pcd), s(&rp), "--weights", s(&w)]),
+        &["c.pcd", "unsupported PCD DATA binary_compressed"],
+    );
     // an unknown format
     let bin = d.path().join("c.bin");
     std::fs::write(&bin, "1 2 3\n").unwrap();
-    input_error(&biequi(&["register", s(&bin), s(&rp), "--weights", s(&w)]), &["c.bin", "unknown point cloud format"]);
+    input_error(
+        &biequi(&["register", s(&bin), s(&rp), "--weights", s(&w)]),
+        &["c.bin", "unknown point cloud format"],
+    );
     // degenerate geometry: all points identical
     let same = d.path().join("same.xyz");
     std::fs::write(&same, "1 2 3\n".repeat(100)).unwrap();
-    input_error(&biequi(&["register", s(&same), s(&rp), "--weights", s(&w)]), &["reference", "identical"]);
+    input_error(
+        &biequi(&["register", s(&same), s(&rp), "--weights", s(&w)]),
+        &["reference", "identical"],
+    );
     // bad options and weights
-    input_error(&biequi(&["register", s(&rp), s(&rp), "--weights", s(&w), "--voxel-size", "0"]), &["--voxel-size"]);
-    input_error(&biequi(&["register", s(&rp), s(&rp), "--weights", s(&w), "--threads", "0"]), &["--threads"]);
-    input_error(&biequi(&["register", s(&rp), s(&rp), "--weights", s(&cut)]), &["cut.ply", "safetensors"]);
-    input_error(&biequi(&["register", s(&rp), s(&rp), "--weights", s(&missing)]), &["nope.ply"]);
+    input_error(
+        &biequi(&["register", s(&rp), s(&rp), "--weights", s(&w), "--voxel-size", "0"]),
+        &["--voxel-size"],
+    );
+    input_error(
+        &biequi(&["register", s(&rp), s(&rp), "--weights", s(&w), "--threads", "0"]),
+        &["--threads"],
+    );
+    input_error(
+        &biequi(&["register", s(&rp), s(&rp), "--weights", s(&cut)]),
+        &["cut.ply", "safetensors"],
+    );
+    input_error(
+        &biequi(&["register", s(&rp), s(&rp), "--weights", s(&missing)]),
+        &["nope.ply"],
+    );
 }
 
 #[test]
@@ -122,14 +164,34 @@ fn register_json_shape_and_files_match_the_golden_transform() {
     let gt = d.path().join("gt.txt");
     biequi_io::write_transform(&gt, &golden_t).unwrap();
     let w = tiny();
-    let o = biequi(&["register", s(&rp), s(&sp), "--weights", s(&w), "--json", "--threads", "2", "--out-transform", s(&tf), "--merged", s(&merged), "--gt", s(&gt)]);
+    let o = biequi(&[
+        "register",
+        s(&rp),
+        s(&sp),
+        "--weights",
+        s(&w),
+        "--json",
+        "--threads",
+        "2",
+        "--out-transform",
+        s(&tf),
+        "--merged",
+        s(&merged),
+        "--gt",
+        s(&gt),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("stdout is one JSON object");
     let t: [[f64; 4]; 4] = serde_json::from_value(j["t_ref_src"].clone()).unwrap();
-    let worst = (0..16).map(|k| (t[k / 4][k % 4] - golden_t[k / 4][k % 4]).abs()).fold(0.0, f64::max);
+    let worst = (0..16)
+        .map(|k| (t[k / 4][k % 4] - golden_t[k / 4][k % 4]).abs())
+        .fold(0.0, f64::max);
     assert!(worst < 1e-5, "transform differs from the golden one by {worst}");
     assert_eq!(t[3], [0.0, 0.0, 0.0, 1.0]);
-    let (n, k) = (j["num_correspondences"].as_u64().unwrap(), j["inlier_count"].as_u64().unwrap());
+    let (n, k) = (
+        j["num_correspondences"].as_u64().unwrap(),
+        j["inlier_count"].as_u64().unwrap(),
+    );
     assert!(n >= 3 && k <= n);
     assert!((j["inlier_ratio"].as_f64().unwrap() - k as f64 / n as f64).abs() < 1e-12);
     assert_eq!(j["reference"]["points"], 2000);
@@ -143,7 +205,10 @@ fn register_json_shape_and_files_match_the_golden_transform() {
     assert!(j["ground_truth"]["rte"].as_f64().unwrap() < 1e-4);
     // --out-transform holds the same matrix (JSON parsing may round the last bit)
     let tt = biequi_io::read_transform(&tf).unwrap();
-    assert!((0..16).all(|k| (tt[k / 4][k % 4] - t[k / 4][k % 4]).abs() < 1e-14), "{tt:?}");
+    assert!(
+        (0..16).all(|k| (tt[k / 4][k % 4] - t[k / 4][k % 4]).abs() < 1e-14),
+        "{tt:?}"
+    );
     // --merged: the reference, then the source moved by T
     let m = biequi_io::read_point_cloud(&merged).unwrap();
     let (x, y, _) = golden();
@@ -171,10 +236,20 @@ fn register_human_output_and_other_formats() {
     let w = tiny();
     let o = biequi(&["register", s(&rx), s(&sn), "--weights", s(&w)]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stderr(&o).contains("dropped 1 point(s) with non-finite coordinates"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("dropped 1 point(s) with non-finite coordinates"),
+        "{}",
+        stderr(&o)
+    );
     let out = String::from_utf8(o.stdout).unwrap();
     assert!(out.starts_with("T_ref_src"), "{out}");
-    let row: Vec<f64> = out.lines().nth(1).unwrap().split_whitespace().map(|v| v.parse().unwrap()).collect();
+    let row: Vec<f64> = out
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
     assert!((0..4).all(|c| (row[c] - golden_t[0][c]).abs() < 1e-5), "{out}");
     assert!(out.contains("inliers") && out.contains("time"), "{out}");
 }
@@ -185,7 +260,12 @@ fn info_and_config() {
     let o = biequi(&["info", s(&w)]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = String::from_utf8(o.stdout).unwrap();
-    assert!(out.contains("format_version  1") && out.contains("architecture    biequiformer") && out.contains("loads           ok"), "{out}");
+    assert!(
+        out.contains("format_version  1")
+            && out.contains("architecture    biequiformer")
+            && out.contains("loads           ok"),
+        "{out}"
+    );
     let o = biequi(&["info", s(&w), "--json"]);
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert!(j["parameters"].as_u64().unwrap() > 1000);
@@ -197,7 +277,10 @@ fn info_and_config() {
     let o = biequi(&["config"]);
     assert!(o.status.success());
     let out = String::from_utf8(o.stdout).unwrap();
-    assert!(out.contains("voxel_size = 0.025") && out.contains("[eval]") && out.contains("rmse_threshold = 0.2"), "{out}");
+    assert!(
+        out.contains("voxel_size = 0.025") && out.contains("[eval]") && out.contains("rmse_threshold = 0.2"),
+        "{out}"
+    );
     let o = biequi(&["config", "--json", "--weights", s(&w)]);
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j["register"]["num_correspondences"], 32);
@@ -214,13 +297,19 @@ fn layout(dir: &Path) {
     biequi_io::write_ply(f.join("cloud_bin_2.ply"), &y, None).unwrap();
     let b = dir.join("benchmarks/3DMatch/scene-a");
     std::fs::create_dir_all(&b).unwrap();
-    let m: String = t.iter().map(|r| r.map(|v| format!("{v:.17e}")).join(" ") + "\n").collect();
+    let m: String = t
+        .iter()
+        .map(|r| r.map(|v| format!("{v:.17e}")).join(" ") + "\n")
+        .collect();
     std::fs::write(b.join("gt.log"), format!("0 1 3\n{m}0 2 3\n{m}")).unwrap();
     let mut info = String::new();
     for rec in ["0 1 3", "0 2 3"] {
         info += &format!("{rec}\n");
         for r in 0..6 {
-            info += &(0..6).map(|c| if r == c { "1000.0" } else { "0.0" }).collect::<Vec<_>>().join(" ");
+            info += &(0..6)
+                .map(|c| if r == c { "1000.0" } else { "0.0" })
+                .collect::<Vec<_>>()
+                .join(" ");
             info += "\n";
         }
     }
@@ -240,7 +329,16 @@ fn eval_canonical_and_54_poses() {
     assert_eq!(j["overall"]["rr"], 1.0);
     assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 2);
     // The model is bi-equivariant: every rotated pose must succeed too (random weights or not).
-    let o = biequi(&["eval", s(d.path()), "--weights", s(&w), "--poses", "54", "--csv", s(&csv)]);
+    let o = biequi(&[
+        "eval",
+        s(d.path()),
+        "--weights",
+        s(&w),
+        "--poses",
+        "54",
+        "--csv",
+        s(&csv),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let out = String::from_utf8(o.stdout).unwrap();
     assert!(out.contains("MeanRR %") && out.contains("RobustRR %"), "{out}");
@@ -256,16 +354,28 @@ fn eval_canonical_and_54_poses() {
 fn eval_input_errors() {
     let d = tempfile::tempdir().unwrap();
     let w = tiny();
-    input_error(&biequi(&["eval", s(d.path()), "--weights", s(&w)]), &["benchmarks/3DMatch"]);
+    input_error(
+        &biequi(&["eval", s(d.path()), "--weights", s(&w)]),
+        &["benchmarks/3DMatch"],
+    );
     layout(d.path());
     std::fs::remove_file(d.path().join("fragments/scene-a/cloud_bin_2.ply")).unwrap();
-    input_error(&biequi(&["eval", s(d.path()), "--weights", s(&w)]), &["cloud_bin_2.ply"]);
-    input_error(&biequi(&["eval", s(d.path()), "--weights", s(&w), "--scene", "nope"]), &["no scene nope"]);
+    input_error(
+        &biequi(&["eval", s(d.path()), "--weights", s(&w)]),
+        &["cloud_bin_2.ply"],
+    );
+    input_error(
+        &biequi(&["eval", s(d.path()), "--weights", s(&w), "--scene", "nope"]),
+        &["no scene nope"],
+    );
     // only the consecutive pair 0-1 left: nothing to score unless --all-pairs
     let b = d.path().join("benchmarks/3DMatch/scene-a/gt.log");
     let log = std::fs::read_to_string(&b).unwrap();
     std::fs::write(&b, log.lines().take(5).collect::<Vec<_>>().join("\n")).unwrap();
-    input_error(&biequi(&["eval", s(d.path()), "--weights", s(&w)]), &["no pair to score", "--all-pairs"]);
+    input_error(
+        &biequi(&["eval", s(d.path()), "--weights", s(&w)]),
+        &["no pair to score", "--all-pairs"],
+    );
     let o = biequi(&["eval", s(d.path()), "--weights", s(&w), "--all-pairs", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();

@@ -14,7 +14,11 @@ use biequi_core::{ModelConfig, ModelWeights, RegisterOptions, Registrar, Timings
 fn peak_rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("VmHWM")).map(|l| l.split_whitespace().nth(1).unwrap_or("0").parse::<f64>().unwrap_or(0.0)))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM"))
+                .map(|l| l.split_whitespace().nth(1).unwrap_or("0").parse::<f64>().unwrap_or(0.0))
+        })
         .unwrap_or(0.0)
         / 1024.0
 }
@@ -61,7 +65,12 @@ fn gemm_report(threads: usize) {
         println!("faer f32 GEMM 1024³, Par::rayon({threads}): {peak:.1} GFLOP/s (reference throughput)");
         // the engine's GEMM shapes: (rows, k) · (k, n)ᵀ through tensor::matmul_nt (fixed row chunks)
         for &(m, k, nn, what) in &[
-            (65536usize, 8usize, 32usize, "HybridConv edge n·sca_normᵀ (small, level 0)"),
+            (
+                65536usize,
+                8usize,
+                32usize,
+                "HybridConv edge n·sca_normᵀ (small, level 0)",
+            ),
             (65536, 32, 8, "HybridConv edge gate"),
             (20000, 64, 64, "geo embedding projection rows × d_g²"),
             (400, 128, 128, "transformer Linear d×d"),
@@ -74,7 +83,10 @@ fn gemm_report(threads: usize) {
                 std::hint::black_box(matmul_nt(&x, m, k, &w, nn));
             });
             let g = gflops(m, k, nn, t);
-            println!("  {what:48} ({m}×{k})·({k}×{nn}): {g:7.1} GFLOP/s = {:5.1} % of faer peak", 100.0 * g / peak);
+            println!(
+                "  {what:48} ({m}×{k})·({k}×{nn}): {g:7.1} GFLOP/s = {:5.1} % of faer peak",
+                100.0 * g / peak
+            );
         }
     });
 }
@@ -114,14 +126,22 @@ fn main() {
     let mut pairs: Vec<(String, Vec<[f64; 3]>, Vec<[f64; 3]>)> = Vec::new();
     let (x, y) = biequi_core::synthetic::room_pair_radius(160_000, 1, 1.5);
     pairs.push(("generated room".into(), x, y));
-    let frag = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/3dmatch/fragments/7-scenes-redkitchen");
-    match (biequi_core::io::read_ply(frag.join("cloud_bin_0.ply")), biequi_core::io::read_ply(frag.join("cloud_bin_6.ply"))) {
+    let frag = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/3dmatch/fragments/7-scenes-redkitchen");
+    match (
+        biequi_core::io::read_ply(frag.join("cloud_bin_0.ply")),
+        biequi_core::io::read_ply(frag.join("cloud_bin_6.ply")),
+    ) {
         (Ok(a), Ok(b)) => pairs.push(("3DMatch redkitchen 0←6".into(), a, b)),
         _ => println!("(shared redkitchen pair not found at {}; skipped)", frag.display()),
     }
     if let Ok(dir) = std::env::var("BIEQUI_DUMP") {
         // the model and the pairs as raw little-endian f64 (N×3), for a side-by-side run of the reference
-        std::fs::write(format!("{dir}/model_{cfg_name}.safetensors"), ModelWeights::random(&cfg, 1)).unwrap();
+        std::fs::write(
+            format!("{dir}/model_{cfg_name}.safetensors"),
+            ModelWeights::random(&cfg, 1),
+        )
+        .unwrap();
         for (i, (_, x, y)) in pairs.iter().enumerate() {
             let raw = |p: &[[f64; 3]]| p.iter().flatten().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>();
             std::fs::write(format!("{dir}/pair{i}_ref.f64"), raw(x)).unwrap();

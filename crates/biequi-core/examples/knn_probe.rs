@@ -14,7 +14,12 @@ fn main() {
             for (what, s, k) in [("down", sup, 16), ("self", &lv[l][..], 16)] {
                 let t = Instant::now();
                 let r = knn(&lv[l], s, k);
-                println!("l{l} {what}: {} q in {} s: {:.2} ms", lv[l].len(), s.len(), t.elapsed().as_secs_f64() * 1e3);
+                println!(
+                    "l{l} {what}: {} q in {} s: {:.2} ms",
+                    lv[l].len(),
+                    s.len(),
+                    t.elapsed().as_secs_f64() * 1e3
+                );
                 std::hint::black_box(r);
             }
         }

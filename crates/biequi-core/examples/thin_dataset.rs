@@ -25,7 +25,10 @@ fn thin(points: &[[f64; 3]], spacing: f64, limit: usize) -> Vec<[f64; 3]> {
 }
 
 fn write_npy(path: &Path, points: &[[f64; 3]]) -> std::io::Result<()> {
-    let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({}, 3), }}", points.len());
+    let mut header = format!(
+        "{{'descr': '<f8', 'fortran_order': False, 'shape': ({}, 3), }}",
+        points.len()
+    );
     while (10 + header.len() + 1) % 64 != 0 {
         header.push(' ');
     }
@@ -72,5 +75,9 @@ fn main() {
         let pts = read_ply(src).unwrap_or_else(|e| panic!("{}: {e}", src.display()));
         write_npy(dst, &thin(&pts, spacing, limit)).unwrap();
     });
-    eprintln!("thinned {} fragments in {:.1} s", jobs.len(), t0.elapsed().as_secs_f64());
+    eprintln!(
+        "thinned {} fragments in {:.1} s",
+        jobs.len(),
+        t0.elapsed().as_secs_f64()
+    );
 }

@@ -55,12 +55,36 @@ impl Pyramid {
         for l in 0..cfg.num_levels {
             let sup: &[Point] = if l == 0 { p } else { &points[l - 1] };
             knn_down.push(knn(&points[l], sup, cfg.knn));
-            knn_self.push(if cfg.blocks_per_level > 0 { knn(&points[l], &points[l], cfg.knn) } else { Knn { k: 0, idx: vec![], dist2: vec![] } });
+            knn_self.push(if cfg.blocks_per_level > 0 {
+                knn(&points[l], &points[l], cfg.knn)
+            } else {
+                Knn {
+                    k: 0,
+                    idx: vec![],
+                    dist2: vec![],
+                }
+            });
         }
         for l in 0..cfg.num_levels.saturating_sub(1) {
-            knn_up.push(if l >= cfg.dense_level { knn(&points[l], &points[l + 1], 1) } else { Knn { k: 0, idx: vec![], dist2: vec![] } });
+            knn_up.push(if l >= cfg.dense_level {
+                knn(&points[l], &points[l + 1], 1)
+            } else {
+                Knn {
+                    k: 0,
+                    idx: vec![],
+                    dist2: vec![],
+                }
+            });
         }
-        Self { indices, points, parent_pos, knn_down, knn_self, knn_up, timings: (t_sub, t1.elapsed().as_secs_f64()) }
+        Self {
+            indices,
+            points,
+            parent_pos,
+            knn_down,
+            knn_self,
+            knn_up,
+            timings: (t_sub, t1.elapsed().as_secs_f64()),
+        }
     }
 }
 
@@ -85,7 +109,9 @@ pub struct BackboneOutput {
 impl BackboneOutput {
     /// Dense features `(S'_dense, V'_dense)`.
     pub fn dense(&self, cfg: &ModelConfig) -> &Feats {
-        self.decoder[cfg.dense_level].as_ref().unwrap_or(&self.encoder[cfg.dense_level])
+        self.decoder[cfg.dense_level]
+            .as_ref()
+            .unwrap_or(&self.encoder[cfg.dense_level])
     }
 }
 
@@ -110,16 +136,25 @@ impl Backbone {
             let vl = vb.pp("levels").pp(l);
             let input = if l == 0 { (1, 0) } else { dims[l - 1] };
             let down = HybridConv::new(vl.pp("down"), input, dims[l], r)?;
-            let blocks =
-                (0..cfg.blocks_per_level).map(|b| HybridConv::new(vl.pp("blocks").pp(b), dims[l], dims[l], r)).collect::<Result<_, _>>()?;
+            let blocks = (0..cfg.blocks_per_level)
+                .map(|b| HybridConv::new(vl.pp("blocks").pp(b), dims[l], dims[l], r))
+                .collect::<Result<_, _>>()?;
             levels.push(Level { down, blocks });
         }
         let mut decoder = vec![None; l_n];
         for l in (cfg.dense_level..l_n.saturating_sub(1)).rev() {
             let up = dims[l + 1];
-            decoder[l] = Some(HybridUnary::new(vb.pp("decoder").pp(l), (dims[l].0 + up.0, dims[l].1 + up.1), dims[l])?);
+            decoder[l] = Some(HybridUnary::new(
+                vb.pp("decoder").pp(l),
+                (dims[l].0 + up.0, dims[l].1 + up.1),
+                dims[l],
+            )?);
         }
-        Ok(Self { levels, decoder, cfg: cfg.clone() })
+        Ok(Self {
+            levels,
+            decoder,
+            cfg: cfg.clone(),
+        })
     }
 
     /// Run encoder and decoder on a pyramid built from input points `p`.
@@ -129,7 +164,16 @@ impl Backbone {
         for (l, level) in self.levels.iter().enumerate() {
             let x = &pyr.points[l];
             let (sup_pos, sup) = if l == 0 {
-                (p, Feats { n: p.len(), cs: 1, cv: 0, s: vec![1.0; p.len()], v: vec![] })
+                (
+                    p,
+                    Feats {
+                        n: p.len(),
+                        cs: 1,
+                        cv: 0,
+                        s: vec![1.0; p.len()],
+                        v: vec![],
+                    },
+                )
             } else {
                 (&pyr.points[l - 1][..], enc[l - 1].clone())
             };
@@ -154,6 +198,9 @@ impl Backbone {
             let cat = enc[l].concat(&up);
             dec[l] = Some(self.decoder[l].as_ref().expect("decoder built").forward(&cat));
         }
-        BackboneOutput { encoder: enc, decoder: dec }
+        BackboneOutput {
+            encoder: enc,
+            decoder: dec,
+        }
     }
 }

@@ -231,6 +231,9 @@ mod tests {
     fn missing_key_is_an_error() {
         let mut v: serde_json::Value = serde_json::from_str(&ModelConfig::tiny().to_json()).unwrap();
         v.as_object_mut().unwrap().remove("knn");
-        assert!(matches!(ModelConfig::from_json(&v.to_string()), Err(WeightsError::Config(_))));
+        assert!(matches!(
+            ModelConfig::from_json(&v.to_string()),
+            Err(WeightsError::Config(_))
+        ));
     }
 }

@@ -224,12 +224,23 @@ impl Grid {
         if ncell > 32 * s.len() as i64 + 4096 || s.len() >= u32::MAX as usize {
             return None;
         }
-        let mut g = Grid { h, origin: lo, dims, start: vec![0u32; ncell as usize + 1], pts: Vec::new(), ids: Vec::new() };
+        let mut g = Grid {
+            h,
+            origin: lo,
+            dims,
+            start: vec![0u32; ncell as usize + 1],
+            pts: Vec::new(),
+            ids: Vec::new(),
+        };
         let cells: Vec<usize> = s
             .iter()
             .map(|p| {
                 let c = g.cell(p);
-                let c = [c[0].clamp(0, dims[0] - 1), c[1].clamp(0, dims[1] - 1), c[2].clamp(0, dims[2] - 1)];
+                let c = [
+                    c[0].clamp(0, dims[0] - 1),
+                    c[1].clamp(0, dims[1] - 1),
+                    c[2].clamp(0, dims[2] - 1),
+                ];
                 (c[0] + dims[0] * (c[1] + dims[1] * c[2])) as usize
             })
             .collect();
@@ -266,7 +277,11 @@ impl Grid {
         if !ext.is_finite() {
             return None;
         }
-        let mut h = if ext > 0.0 { ext / (s.len() as f64 / GRID_OCCUPANCY).sqrt().max(1.0) } else { 1.0 };
+        let mut h = if ext > 0.0 {
+            ext / (s.len() as f64 / GRID_OCCUPANCY).sqrt().max(1.0)
+        } else {
+            1.0
+        };
         let mut g = Grid::build(s, lo, h);
         for _ in 0..2 {
             let Some(gr) = &g else { break };
@@ -303,7 +318,10 @@ impl Grid {
                 return;
             }
             let base = d[0] * (y + d[1] * z);
-            let (a, b) = (self.start[(base + x0) as usize] as usize, self.start[(base + x1 + 1) as usize] as usize);
+            let (a, b) = (
+                self.start[(base + x0) as usize] as usize,
+                self.start[(base + x1 + 1) as usize] as usize,
+            );
             for (p, &j) in self.pts[a..b].iter().zip(&self.ids[a..b]) {
                 out.push((dist2(q, p), j as usize));
             }
@@ -404,18 +422,22 @@ pub fn knn_with(index: &KnnIndex<'_>, queries: &[Point], k: usize) -> Knn {
     let mut idx = vec![0usize; queries.len() * k_eff];
     let mut d2 = vec![0f64; queries.len() * k_eff];
     if k_eff > 0 {
-        idx.par_chunks_mut(k_eff).zip(d2.par_chunks_mut(k_eff)).zip(queries.par_iter()).for_each_init(
-            Vec::new,
-            |buf, ((ri, rd), q)| {
+        idx.par_chunks_mut(k_eff)
+            .zip(d2.par_chunks_mut(k_eff))
+            .zip(queries.par_iter())
+            .for_each_init(Vec::new, |buf, ((ri, rd), q)| {
                 index.query(q, k_eff, buf);
                 for (t, &(d, j)) in buf.iter().enumerate() {
                     ri[t] = j;
                     rd[t] = d;
                 }
-            },
-        );
+            });
     }
-    Knn { k: k_eff, idx, dist2: d2 }
+    Knn {
+        k: k_eff,
+        idx,
+        dist2: d2,
+    }
 }
 
 /// Brute-force oracle of [`knn`].
@@ -431,7 +453,11 @@ pub fn knn_naive(queries: &[Point], support: &[Point], k: usize) -> Knn {
             dd.push(d);
         }
     }
-    Knn { k: k_eff, idx, dist2: dd }
+    Knn {
+        k: k_eff,
+        idx,
+        dist2: dd,
+    }
 }
 
 /// Patches of §7: every dense point joins its nearest superpoint; each patch lists member positions
@@ -465,7 +491,10 @@ pub struct Rigid {
 impl Rigid {
     /// The identity.
     pub fn identity() -> Self {
-        Self { r: Matrix3::identity(), t: Vector3::zeros() }
+        Self {
+            r: Matrix3::identity(),
+            t: Vector3::zeros(),
+        }
     }
     /// Apply to a point.
     #[inline]
@@ -488,16 +517,25 @@ impl Rigid {
     /// From a homogeneous 4×4 row-major array (the last row is ignored).
     pub fn from_array(m: &[[f64; 4]; 4]) -> Self {
         let r = Matrix3::from_fn(|i, j| m[i][j]);
-        Self { r, t: Vector3::new(m[0][3], m[1][3], m[2][3]) }
+        Self {
+            r,
+            t: Vector3::new(m[0][3], m[1][3], m[2][3]),
+        }
     }
     /// Composition `self ∘ other`.
     pub fn compose(&self, o: &Rigid) -> Rigid {
-        Rigid { r: self.r * o.r, t: self.r * o.t + self.t }
+        Rigid {
+            r: self.r * o.r,
+            t: self.r * o.t + self.t,
+        }
     }
     /// Inverse transform.
     pub fn inverse(&self) -> Rigid {
         let rt = self.r.transpose();
-        Rigid { r: rt, t: -(rt * self.t) }
+        Rigid {
+            r: rt,
+            t: -(rt * self.t),
+        }
     }
 }
 
@@ -618,7 +656,9 @@ mod tests {
         }
         // flat, lattice and mixed-density supports; queries inside, on and far outside the grid
         let mut r = crate::weights::SplitMix64::new(21);
-        let mut flat: Vec<Point> = (0..3000).map(|i| [(i % 60) as f64 * 0.02, (i / 60) as f64 * 0.02, 0.0]).collect();
+        let mut flat: Vec<Point> = (0..3000)
+            .map(|i| [(i % 60) as f64 * 0.02, (i / 60) as f64 * 0.02, 0.0])
+            .collect();
         flat.extend((0..500).map(|_| [r.uniform() * 0.1, r.uniform() * 0.1, r.uniform() * 0.01]));
         let mut qs: Vec<Point> = flat.iter().step_by(7).copied().collect();
         qs.extend([[5.0, 5.0, 5.0], [-0.3, 0.5, 0.0], [0.6, 0.6, 100.0], [1e6, 0.0, 0.0]]);
@@ -655,7 +695,10 @@ mod tests {
     #[test]
     fn kabsch_recovers_known_transform() {
         let src = cloud(100, 13, false);
-        let t = Rigid { r: rot([0.3, -1.0, 0.5], 2.5), t: Vector3::new(1.0, -2.0, 0.5) };
+        let t = Rigid {
+            r: rot([0.3, -1.0, 0.5], 2.5),
+            t: Vector3::new(1.0, -2.0, 0.5),
+        };
         let reference: Vec<Point> = src.iter().map(|p| t.apply(p)).collect();
         let w = vec![1.0; 100];
         let e = kabsch(&src, &reference, &w);
@@ -680,8 +723,16 @@ mod tie_tests {
     fn tie_key_is_monotone_and_merges_rounding_noise() {
         // the same lattice distance (3DMatch fragment) in two poses
         for (a, b, c) in [
-            (0.000_179_999_656_680_251_97f64, 0.000_179_999_656_680_250_9, 0.000_179_999_656_680_254_52),
-            (0.000_719_998_626_721_007_9, 0.000_719_998_626_720_992_4, 0.000_719_998_626_721_014_4),
+            (
+                0.000_179_999_656_680_251_97f64,
+                0.000_179_999_656_680_250_9,
+                0.000_179_999_656_680_254_52,
+            ),
+            (
+                0.000_719_998_626_721_007_9,
+                0.000_719_998_626_720_992_4,
+                0.000_719_998_626_721_014_4,
+            ),
         ] {
             assert_eq!(tie_key(a), tie_key(b));
             assert_eq!(tie_key(a), tie_key(c));

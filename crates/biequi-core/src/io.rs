@@ -36,7 +36,10 @@ pub fn read_ply(path: impl AsRef<Path>) -> Result<Vec<[f64; 3]>> {
 /// Parse PLY bytes (the `vertex` element must come first).
 pub fn parse_ply(bytes: &[u8]) -> Result<Vec<[f64; 3]>> {
     let bad = |m: &str| Error::Format(m.to_string());
-    let end = bytes.windows(10).position(|w| w == b"end_header").ok_or_else(|| bad("no end_header"))?;
+    let end = bytes
+        .windows(10)
+        .position(|w| w == b"end_header")
+        .ok_or_else(|| bad("no end_header"))?;
     let header = std::str::from_utf8(&bytes[..end]).map_err(|_| bad("header is not UTF-8"))?;
     let mut body = end + 10;
     if bytes.get(body) == Some(&b'\r') {
@@ -73,15 +76,32 @@ pub fn parse_ply(bytes: &[u8]) -> Result<Vec<[f64; 3]>> {
         }
     }
     let n = n.ok_or_else(|| bad("no vertex element"))?;
-    let pos = |name: &str| props.iter().position(|(_, p)| p == name).ok_or_else(|| bad("missing x/y/z property"));
+    let pos = |name: &str| {
+        props
+            .iter()
+            .position(|(_, p)| p == name)
+            .ok_or_else(|| bad("missing x/y/z property"))
+    };
     let (ix, iy, iz) = (pos("x")?, pos("y")?, pos("z")?);
     let mut out = Vec::with_capacity(n);
     match format {
         "binary_little_endian" => {
-            let sizes: Vec<usize> = props.iter().map(|(t, _)| type_size(t).ok_or_else(|| bad("unknown type"))).collect::<Result<_>>()?;
-            let offs: Vec<usize> = sizes.iter().scan(0, |a, s| { let o = *a; *a += s; Some(o) }).collect();
+            let sizes: Vec<usize> = props
+                .iter()
+                .map(|(t, _)| type_size(t).ok_or_else(|| bad("unknown type")))
+                .collect::<Result<_>>()?;
+            let offs: Vec<usize> = sizes
+                .iter()
+                .scan(0, |a, s| {
+                    let o = *a;
+                    *a += s;
+                    Some(o)
+                })
+                .collect();
             let stride: usize = sizes.iter().sum();
-            let data = bytes.get(body..body + n * stride).ok_or_else(|| bad("truncated body"))?;
+            let data = bytes
+                .get(body..body + n * stride)
+                .ok_or_else(|| bad("truncated body"))?;
             for r in data.chunks_exact(stride) {
                 let g = |i: usize| read_scalar(&props[i].0, &r[offs[i]..offs[i] + sizes[i]]);
                 out.push([g(ix), g(iy), g(iz)]);
@@ -90,7 +110,10 @@ pub fn parse_ply(bytes: &[u8]) -> Result<Vec<[f64; 3]>> {
         "ascii" => {
             let text = std::str::from_utf8(&bytes[body..]).map_err(|_| bad("body is not UTF-8"))?;
             for line in text.lines().filter(|l| !l.trim().is_empty()).take(n) {
-                let v: Vec<f64> = line.split_whitespace().map(|t| t.parse::<f64>().unwrap_or(f64::NAN)).collect();
+                let v: Vec<f64> = line
+                    .split_whitespace()
+                    .map(|t| t.parse::<f64>().unwrap_or(f64::NAN))
+                    .collect();
                 if v.len() < props.len() {
                     return Err(bad("short vertex line"));
                 }

@@ -7,8 +7,8 @@ use rayon::prelude::*;
 use crate::error::WeightsError;
 use crate::geometry::{Knn, Point};
 use crate::tensor::{
-    add_bias, gemm_seq, layer_norm, layer_norm_row, leaky, matmul_nt, sigmoid, sigmoid_bias_rows, vn_norms_point, vn_rms,
-    vn_rms_point, use_avx2,
+    add_bias, gemm_seq, layer_norm, layer_norm_row, leaky, matmul_nt, sigmoid, sigmoid_bias_rows, use_avx2,
+    vn_norms_point, vn_rms, vn_rms_point,
 };
 use crate::weights::{Init, Vb};
 
@@ -38,7 +38,13 @@ impl Feats {
             s.extend_from_slice(&self.s[i * self.cs..(i + 1) * self.cs]);
             v.extend_from_slice(&self.v[i * 3 * self.cv..(i + 1) * 3 * self.cv]);
         }
-        Feats { n: idx.len(), cs: self.cs, cv: self.cv, s, v }
+        Feats {
+            n: idx.len(),
+            cs: self.cs,
+            cv: self.cv,
+            s,
+            v,
+        }
     }
 
     /// Channel-axis concatenation `[self, other]` of both parts.
@@ -55,7 +61,13 @@ impl Feats {
                 v.extend_from_slice(&o.v[(p * 3 + k) * o.cv..(p * 3 + k + 1) * o.cv]);
             }
         }
-        Feats { n: self.n, cs, cv, s, v }
+        Feats {
+            n: self.n,
+            cs,
+            cv,
+            s,
+            v,
+        }
     }
 }
 
@@ -76,8 +88,17 @@ impl Linear {
     /// `vb.weight`, and `vb.bias` when `bias`.
     pub fn new(vb: Vb<'_>, d_in: usize, d_out: usize, bias: bool) -> R<Self> {
         let weight = vb.get(&[d_out, d_in], "weight", Init::Fan(d_in))?;
-        let bias = if bias { Some(vb.get(&[d_out], "bias", Init::Fan(d_in))?) } else { None };
-        Ok(Self { weight, bias, d_in, d_out })
+        let bias = if bias {
+            Some(vb.get(&[d_out], "bias", Init::Fan(d_in))?)
+        } else {
+            None
+        };
+        Ok(Self {
+            weight,
+            bias,
+            d_in,
+            d_out,
+        })
     }
 
     /// Apply to `n` rows of `x`.
@@ -107,7 +128,10 @@ pub struct LayerNorm {
 impl LayerNorm {
     /// `vb.weight`, `vb.bias` of width `d`.
     pub fn new(vb: Vb<'_>, d: usize) -> R<Self> {
-        Ok(Self { weight: vb.get(&[d], "weight", Init::Around(1.0, 0.1))?, bias: vb.get(&[d], "bias", Init::Around(0.0, 0.1))? })
+        Ok(Self {
+            weight: vb.get(&[d], "weight", Init::Around(1.0, 0.1))?,
+            bias: vb.get(&[d], "bias", Init::Around(0.0, 0.1))?,
+        })
     }
     /// Normalise every row of `(N, d)` in place.
     pub fn forward(&self, x: &mut [f32]) {
@@ -129,7 +153,9 @@ pub struct VnRms {
 impl VnRms {
     /// `vb.weight` of width `c`.
     pub fn new(vb: Vb<'_>, c: usize) -> R<Self> {
-        Ok(Self { weight: vb.get(&[c], "weight", Init::Around(1.0, 0.1))? })
+        Ok(Self {
+            weight: vb.get(&[c], "weight", Init::Around(1.0, 0.1))?,
+        })
     }
     /// Normalise all points of `(N, 3, C)` in place.
     pub fn forward(&self, v: &mut [f32]) {
@@ -139,7 +165,6 @@ impl VnRms {
 
 /// Queries per independently processed edge chunk in [`HybridConv`].
 const QUERY_CHUNK: usize = 32;
-
 
 /// Borrowed inputs of one [`HybridConv`] edge chunk.
 struct EdgeCtx<'a> {
@@ -184,7 +209,10 @@ impl HybridConv {
     /// Weights at prefix `vb` (see the table in §4.1).
     pub fn new(vb: Vb<'_>, (cs_in, cv_in): (usize, usize), (cs, cv): (usize, usize), radius: f64) -> R<Self> {
         let (vec_nbr, vec_ctr) = if cv_in > 0 {
-            (Some(Linear::new(vb.pp("vec_nbr"), cv_in, cv, false)?), Some(Linear::new(vb.pp("vec_ctr"), cv_in, cv, false)?))
+            (
+                Some(Linear::new(vb.pp("vec_nbr"), cv_in, cv, false)?),
+                Some(Linear::new(vb.pp("vec_ctr"), cv_in, cv, false)?),
+            )
         } else {
             (None, None)
         };
@@ -224,18 +252,37 @@ impl HybridConv {
         let sca_norm_t = faer::MatRef::from_row_major_slice(&self.sca_norm.weight, cs, cv).transpose();
         let gate_t = faer::MatRef::from_row_major_slice(&self.gate.weight, cv, cs).transpose();
         let gate_b: &[f32] = self.gate.bias.as_deref().unwrap_or(&[]);
-        out_s.par_chunks_mut(QUERY_CHUNK * cs).zip(out_v.par_chunks_mut(QUERY_CHUNK * 3 * cv)).enumerate().for_each(
-            |(ci, (os, ov))| {
-                let ctx = EdgeCtx { qpos, spos, knn, a: &a, b, am: am.as_deref(), bm: bm.as_deref(), sca_norm_t, gate_t, gate_b };
+        out_s
+            .par_chunks_mut(QUERY_CHUNK * cs)
+            .zip(out_v.par_chunks_mut(QUERY_CHUNK * 3 * cv))
+            .enumerate()
+            .for_each(|(ci, (os, ov))| {
+                let ctx = EdgeCtx {
+                    qpos,
+                    spos,
+                    knn,
+                    a: &a,
+                    b,
+                    am: am.as_deref(),
+                    bm: bm.as_deref(),
+                    sca_norm_t,
+                    gate_t,
+                    gate_b,
+                };
                 #[cfg(target_arch = "x86_64")]
                 if use_avx2() {
                     // SAFETY: the CPU supports AVX2 and FMA (`use_avx2` checked it at runtime).
                     return unsafe { self.edge_chunk_avx2(&ctx, ci, os, ov) };
                 }
                 self.edge_chunk(&ctx, ci, os, ov)
-            },
-        );
-        Feats { n: nq, cs, cv, s: out_s, v: out_v }
+            });
+        Feats {
+            n: nq,
+            cs,
+            cv,
+            s: out_s,
+            v: out_v,
+        }
     }
 
     /// The per-chunk edge loop of [`HybridConv::forward`] (queries `ci·QUERY_CHUNK..`), inlined into the
@@ -248,78 +295,78 @@ impl HybridConv {
         let k = knn.k;
         let inv_k = 1.0 / k as f32;
         let inv_r = 1.0 / self.radius;
-            let q0 = ci * QUERY_CHUNK;
-            let nqc = os.len() / cs;
-            let e = nqc * k;
-            let mut m = vec![0.0f32; e * 3 * cv];
-            let mut nrm = vec![0.0f32; e * cv];
-            let mut h = vec![0.0f32; e * cs];
-            for qi in 0..nqc {
-                let q = q0 + qi;
-                let bq = &b[q * cs..(q + 1) * cs];
-                for (t, &j) in knn.row(q).iter().enumerate() {
-                    let ed = qi * k + t;
-                    let d = [
-                        (spos[j][0] - qpos[q][0]) * inv_r,
-                        (spos[j][1] - qpos[q][1]) * inv_r,
-                        (spos[j][2] - qpos[q][2]) * inv_r,
-                    ];
-                    let rho = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() as f32;
-                    let me = &mut m[ed * 3 * cv..(ed + 1) * 3 * cv];
-                    let vec_rel = &self.vec_rel[..cv];
-                    for (kk, row) in me.chunks_exact_mut(cv).enumerate() {
-                        let dk = d[kk] as f32;
-                        if let (Some(am), Some(bm)) = (c.am, c.bm) {
-                            let ar = &am[(j * 3 + kk) * cv..(j * 3 + kk + 1) * cv];
-                            let br = &bm[(q * 3 + kk) * cv..(q * 3 + kk + 1) * cv];
-                            for (((r, &w), &x), &y) in row.iter_mut().zip(vec_rel).zip(ar).zip(br) {
-                                *r = w * dk + (x + y);
-                            }
-                        } else {
-                            for (r, &w) in row.iter_mut().zip(vec_rel) {
-                                *r = w * dk;
-                            }
+        let q0 = ci * QUERY_CHUNK;
+        let nqc = os.len() / cs;
+        let e = nqc * k;
+        let mut m = vec![0.0f32; e * 3 * cv];
+        let mut nrm = vec![0.0f32; e * cv];
+        let mut h = vec![0.0f32; e * cs];
+        for qi in 0..nqc {
+            let q = q0 + qi;
+            let bq = &b[q * cs..(q + 1) * cs];
+            for (t, &j) in knn.row(q).iter().enumerate() {
+                let ed = qi * k + t;
+                let d = [
+                    (spos[j][0] - qpos[q][0]) * inv_r,
+                    (spos[j][1] - qpos[q][1]) * inv_r,
+                    (spos[j][2] - qpos[q][2]) * inv_r,
+                ];
+                let rho = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() as f32;
+                let me = &mut m[ed * 3 * cv..(ed + 1) * 3 * cv];
+                let vec_rel = &self.vec_rel[..cv];
+                for (kk, row) in me.chunks_exact_mut(cv).enumerate() {
+                    let dk = d[kk] as f32;
+                    if let (Some(am), Some(bm)) = (c.am, c.bm) {
+                        let ar = &am[(j * 3 + kk) * cv..(j * 3 + kk + 1) * cv];
+                        let br = &bm[(q * 3 + kk) * cv..(q * 3 + kk + 1) * cv];
+                        for (((r, &w), &x), &y) in row.iter_mut().zip(vec_rel).zip(ar).zip(br) {
+                            *r = w * dk + (x + y);
                         }
-                    }
-                    vn_norms_point(me, cv, &mut nrm[ed * cv..(ed + 1) * cv]);
-                    let he = &mut h[ed * cs..(ed + 1) * cs];
-                    let aj = &a[j * cs..(j + 1) * cs];
-                    for (((hv, &x), &y), &w) in he.iter_mut().zip(aj).zip(bq).zip(&self.sca_rel[..cs]) {
-                        *hv = x + y + rho * w;
-                    }
-                }
-            }
-            // h += n · sca_normᵀ ; gate logits = h · gateᵀ
-            gemm_seq(&mut h, &nrm, e, cv, sca_norm_t, true);
-            let mut g = vec![0.0f32; e * cv];
-            gemm_seq(&mut g, &h, e, cs, gate_t, false);
-            sigmoid_bias_rows(&mut g, gate_b);
-            for qi in 0..nqc {
-                let osr = &mut os[qi * cs..(qi + 1) * cs];
-                let ovr = &mut ov[qi * 3 * cv..(qi + 1) * 3 * cv];
-                for t in 0..k {
-                    let ed = qi * k + t;
-                    let he = &h[ed * cs..(ed + 1) * cs];
-                    for (o, &x) in osr.iter_mut().zip(he) {
-                        *o += leaky(x);
-                    }
-                    let ge = &g[ed * cv..(ed + 1) * cv];
-                    let me = &m[ed * 3 * cv..(ed + 1) * 3 * cv];
-                    for (orow, mrow) in ovr.chunks_exact_mut(cv).zip(me.chunks_exact(cv)) {
-                        for ((o, &x), &gg) in orow.iter_mut().zip(mrow).zip(ge.iter()) {
-                            *o += gg * x;
+                    } else {
+                        for (r, &w) in row.iter_mut().zip(vec_rel) {
+                            *r = w * dk;
                         }
                     }
                 }
-                for x in osr.iter_mut() {
-                    *x *= inv_k;
+                vn_norms_point(me, cv, &mut nrm[ed * cv..(ed + 1) * cv]);
+                let he = &mut h[ed * cs..(ed + 1) * cs];
+                let aj = &a[j * cs..(j + 1) * cs];
+                for (((hv, &x), &y), &w) in he.iter_mut().zip(aj).zip(bq).zip(&self.sca_rel[..cs]) {
+                    *hv = x + y + rho * w;
                 }
-                for x in ovr.iter_mut() {
-                    *x *= inv_k;
-                }
-                self.norm_s.forward_row(osr);
-                vn_rms_point(ovr, cv, &self.norm_v.weight);
             }
+        }
+        // h += n · sca_normᵀ ; gate logits = h · gateᵀ
+        gemm_seq(&mut h, &nrm, e, cv, sca_norm_t, true);
+        let mut g = vec![0.0f32; e * cv];
+        gemm_seq(&mut g, &h, e, cs, gate_t, false);
+        sigmoid_bias_rows(&mut g, gate_b);
+        for qi in 0..nqc {
+            let osr = &mut os[qi * cs..(qi + 1) * cs];
+            let ovr = &mut ov[qi * 3 * cv..(qi + 1) * 3 * cv];
+            for t in 0..k {
+                let ed = qi * k + t;
+                let he = &h[ed * cs..(ed + 1) * cs];
+                for (o, &x) in osr.iter_mut().zip(he) {
+                    *o += leaky(x);
+                }
+                let ge = &g[ed * cv..(ed + 1) * cv];
+                let me = &m[ed * 3 * cv..(ed + 1) * 3 * cv];
+                for (orow, mrow) in ovr.chunks_exact_mut(cv).zip(me.chunks_exact(cv)) {
+                    for ((o, &x), &gg) in orow.iter_mut().zip(mrow).zip(ge.iter()) {
+                        *o += gg * x;
+                    }
+                }
+            }
+            for x in osr.iter_mut() {
+                *x *= inv_k;
+            }
+            for x in ovr.iter_mut() {
+                *x *= inv_k;
+            }
+            self.norm_s.forward_row(osr);
+            vn_rms_point(ovr, cv, &self.norm_v.weight);
+        }
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -417,7 +464,11 @@ impl HybridFfn {
         let mut cat = vec![0.0f32; n * (d + dv)];
         for p in 0..n {
             cat[p * (d + dv)..p * (d + dv) + d].copy_from_slice(&x.s[p * d..(p + 1) * d]);
-            vn_norms_point(&vi[p * 3 * dv..(p + 1) * 3 * dv], dv, &mut cat[p * (d + dv) + d..(p + 1) * (d + dv)]);
+            vn_norms_point(
+                &vi[p * 3 * dv..(p + 1) * 3 * dv],
+                dv,
+                &mut cat[p * (d + dv) + d..(p + 1) * (d + dv)],
+            );
         }
         let mut h = self.fc1.forward(&cat, n);
         for v in h.iter_mut() {
@@ -452,19 +503,30 @@ mod tests {
     #[test]
     fn hybrid_conv_avx2_matches_baseline_bitwise() {
         let mut r = SplitMix64::new(7);
-        let pts: Vec<Point> = (0..700).map(|_| [r.uniform(), r.uniform(), r.uniform() * 0.2]).collect();
+        let pts: Vec<Point> = (0..700)
+            .map(|_| [r.uniform(), r.uniform(), r.uniform() * 0.2])
+            .collect();
         let nn = knn(&pts, &pts, 16);
         let store = VarStore::random(3);
         for (cin, cout) in [((1, 0), (32, 8)), ((64, 16), (96, 24))] {
             let conv = HybridConv::new(store.root().pp(format!("c{}", cout.0)), cin, cout, 0.1).unwrap();
             let n = pts.len();
             let mut f = |len: usize| (0..len).map(|_| r.uniform() as f32 * 2.0 - 1.0).collect::<Vec<f32>>();
-            let x = Feats { n, cs: cin.0, cv: cin.1, s: f(n * cin.0), v: f(n * 3 * cin.1) };
+            let x = Feats {
+                n,
+                cs: cin.0,
+                cv: cin.1,
+                s: f(n * cin.0),
+                v: f(n * 3 * cin.1),
+            };
             crate::tensor::set_scalar_only(true);
             let base = conv.forward(&pts, &pts, &nn, &x, &x);
             crate::tensor::set_scalar_only(false);
             let fast = conv.forward(&pts, &pts, &nn, &x, &x);
-            assert!(base.s == fast.s && base.v == fast.v, "AVX2 and baseline HybridConv differ");
+            assert!(
+                base.s == fast.s && base.v == fast.v,
+                "AVX2 and baseline HybridConv differ"
+            );
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
             assert_eq!(pool.install(|| conv.forward(&pts, &pts, &nn, &x, &x)), fast);
         }

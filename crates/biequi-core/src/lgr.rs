@@ -73,5 +73,9 @@ pub fn local_to_global(
         t = kabsch(&yy, &xs, &wm);
     }
     let inliers = inlier_mask(&t, &xs, &yy, acceptance_radius);
-    Ok(LgrResult { transform: t, inliers, winner })
+    Ok(LgrResult {
+        transform: t,
+        inliers,
+        winner,
+    })
 }

@@ -46,7 +46,7 @@ pub use config::ModelConfig;
 pub use error::{Cloud, Degeneracy, Error, Result, WeightsError};
 pub use geometry::{Point, Rigid};
 pub use model::{Model, Timings, Trace};
-pub use registrar::{Correspondence, RegisterOptions, Registrar, Registration};
-pub use weights::{ModelWeights, SplitMix64};
 /// Re-exported so callers can use [`Rigid`] without a version mismatch.
 pub use nalgebra;
+pub use registrar::{Correspondence, RegisterOptions, Registrar, Registration};
+pub use weights::{ModelWeights, SplitMix64};

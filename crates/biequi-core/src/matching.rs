@@ -25,7 +25,10 @@ pub fn coarse_matching(fx: &[f32], fy: &[f32], nx: usize, ny: usize, d: usize, k
     for v in s.iter_mut() {
         *v = (2.0 * *v - 2.0).exp();
     }
-    let row: Vec<f32> = s.par_chunks(ny).map(|r| r.iter().map(|&v| v as f64).sum::<f64>() as f32).collect();
+    let row: Vec<f32> = s
+        .par_chunks(ny)
+        .map(|r| r.iter().map(|&v| v as f64).sum::<f64>() as f32)
+        .collect();
     let mut col = vec![0.0f64; ny];
     for r in s.chunks_exact(ny) {
         for (c, v) in col.iter_mut().zip(r) {
@@ -49,7 +52,11 @@ pub fn coarse_matching(fx: &[f32], fy: &[f32], nx: usize, ny: usize, d: usize, k
     order.truncate(k);
     order
         .into_iter()
-        .map(|f| CoarseMatch { ref_idx: f as usize / ny, src_idx: f as usize % ny, score: s[f as usize] })
+        .map(|f| CoarseMatch {
+            ref_idx: f as usize / ny,
+            src_idx: f as usize % ny,
+            score: s[f as usize],
+        })
         .collect()
 }
 
@@ -124,8 +131,17 @@ pub fn sinkhorn(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec<
     log_mu[m] = (n as f64).ln() + norm;
     let mut log_nu = vec![norm; nc];
     log_nu[n] = (m as f64).ln() + norm;
-    let rmax: Vec<f64> = (0..mr).map(|a| zz[a * nc..(a + 1) * nc].iter().copied().fold(f64::NEG_INFINITY, f64::max)).collect();
-    let cmax: Vec<f64> = (0..nc).map(|b| (0..mr).map(|a| zz[a * nc + b]).fold(f64::NEG_INFINITY, f64::max)).collect();
+    let rmax: Vec<f64> = (0..mr)
+        .map(|a| {
+            zz[a * nc..(a + 1) * nc]
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max)
+        })
+        .collect();
+    let cmax: Vec<f64> = (0..nc)
+        .map(|b| (0..mr).map(|a| zz[a * nc + b]).fold(f64::NEG_INFINITY, f64::max))
+        .collect();
     let kr: Vec<f64> = (0..mr * nc).map(|i| (zz[i] - rmax[i / nc]).exp()).collect();
     // column-major copy for the v update
     let mut kc = vec![0.0f64; mr * nc];
@@ -146,7 +162,11 @@ pub fn sinkhorn(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec<
         for a in 0..mr {
             let row = &kr[a * nc..(a + 1) * nc];
             let s: f64 = row.iter().zip(&ev).map(|(x, y)| x * y).sum();
-            let l = if s > 1e-200 { rmax[a] + vmax + s.ln() } else { lse((0..nc).map(|b| zz[a * nc + b] + v[b])) };
+            let l = if s > 1e-200 {
+                rmax[a] + vmax + s.ln()
+            } else {
+                lse((0..nc).map(|b| zz[a * nc + b] + v[b]))
+            };
             u[a] = log_mu[a] - l;
         }
         let umax = u.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -156,7 +176,11 @@ pub fn sinkhorn(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec<
         for b in 0..nc {
             let colk = &kc[b * mr..(b + 1) * mr];
             let s: f64 = colk.iter().zip(&eu).map(|(x, y)| x * y).sum();
-            let l = if s > 1e-200 { cmax[b] + umax + s.ln() } else { lse((0..mr).map(|a| zz[a * nc + b] + u[a])) };
+            let l = if s > 1e-200 {
+                cmax[b] + umax + s.ln()
+            } else {
+                lse((0..mr).map(|a| zz[a * nc + b] + u[a]))
+            };
             v[b] = log_nu[b] - l;
         }
     }
@@ -192,7 +216,9 @@ pub fn sinkhorn_naive(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -
             v[b] = log_nu[b] - lse((0..mr).map(|a| zz[a * nc + b] + u[a]));
         }
     }
-    (0..mr * nc).map(|i| (zz[i] + u[i / nc] + v[i % nc] - norm) as f32).collect()
+    (0..mr * nc)
+        .map(|i| (zz[i] + u[i / nc] + v[i % nc] - norm) as f32)
+        .collect()
 }
 
 /// Mutual top-k of §8 on `c (m, n)`: entries among the `k` largest of their row (ties: smaller column)
@@ -280,7 +306,15 @@ pub fn fine_matching(
                 }
             }
             let sel = mutual_topk(&c, m, n, cfg.fine_topk, cfg.fine_confidence as f32);
-            let v = sel.into_iter().map(|(a, b, s)| FineMatch { ref_idx: px[a], src_idx: py[b], score: s, pair: pi }).collect();
+            let v = sel
+                .into_iter()
+                .map(|(a, b, s)| FineMatch {
+                    ref_idx: px[a],
+                    src_idx: py[b],
+                    score: s,
+                    pair: pi,
+                })
+                .collect();
             (v, if keep_first && pi == 0 { Some(lp) } else { None })
         })
         .collect();
@@ -319,7 +353,10 @@ mod tests {
         let r = mutual_topk(&c, 2, 3, 1, 0.05);
         assert_eq!(r, vec![(0, 0, 0.5)]);
         let r = mutual_topk(&c, 2, 3, 2, 0.05);
-        assert_eq!(r.iter().map(|x| (x.0, x.1)).collect::<Vec<_>>(), vec![(0, 0), (0, 1), (1, 0), (1, 1)]);
+        assert_eq!(
+            r.iter().map(|x| (x.0, x.1)).collect::<Vec<_>>(),
+            vec![(0, 0), (0, 1), (1, 0), (1, 1)]
+        );
     }
 
     #[test]

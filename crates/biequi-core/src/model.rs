@@ -114,7 +114,12 @@ impl Model {
         for (l, ix) in pyr.indices.iter().enumerate() {
             let needed = if l == l_n - 1 { 4 } else { 2 };
             if ix.len() < needed {
-                return Err(Error::TooFewPoints { cloud, level: l, got: ix.len(), needed });
+                return Err(Error::TooFewPoints {
+                    cloud,
+                    level: l,
+                    got: ix.len(),
+                    needed,
+                });
             }
         }
         Ok(pyr)
@@ -122,7 +127,13 @@ impl Model {
 
     /// The forward pass on two clouds in model units (centred, scaled). Returns the full trace; `lgr` is
     /// `Err(NoCorrespondences)` when fewer than 3 correspondences survive.
-    pub fn run(&self, x: &[Point], y: &[Point], params: &RunParams, timings: &mut Timings) -> Result<(Trace, Result<LgrResult>)> {
+    pub fn run(
+        &self,
+        x: &[Point],
+        y: &[Point],
+        params: &RunParams,
+        timings: &mut Timings,
+    ) -> Result<(Trace, Result<LgrResult>)> {
         let cfg = &self.config;
         let (px, py) = rayon::join(|| self.pyramid(x, Cloud::Reference), || self.pyramid(y, Cloud::Source));
         let (px, py) = (px?, py?);
@@ -133,8 +144,13 @@ impl Model {
         timings.backbone += t.elapsed().as_secs_f64();
         let l = cfg.num_levels - 1;
         let mut ttrace = TransformerTrace::default();
-        let (fx, fy, tt) =
-            self.transformer.forward(&px.points[l], &py.points[l], &bx.encoder[l], &by.encoder[l], Some(&mut ttrace));
+        let (fx, fy, tt) = self.transformer.forward(
+            &px.points[l],
+            &py.points[l],
+            &bx.encoder[l],
+            &by.encoder[l],
+            Some(&mut ttrace),
+        );
         timings.geo_embedding += tt[0];
         timings.transformer += tt[1];
         let t = Instant::now();
@@ -144,22 +160,61 @@ impl Model {
         let t = Instant::now();
         let dl = cfg.dense_level;
         let ((gx, patx), (gy, paty)) = rayon::join(
-            || (self.fine.features(bx.dense(cfg)), patches(&px.points[dl], &px.points[l], cfg.patch_size)),
-            || (self.fine.features(by.dense(cfg)), patches(&py.points[dl], &py.points[l], cfg.patch_size)),
+            || {
+                (
+                    self.fine.features(bx.dense(cfg)),
+                    patches(&px.points[dl], &px.points[l], cfg.patch_size),
+                )
+            },
+            || {
+                (
+                    self.fine.features(by.dense(cfg)),
+                    patches(&py.points[dl], &py.points[l], cfg.patch_size),
+                )
+            },
         );
         timings.patches += t.elapsed().as_secs_f64();
         let t = Instant::now();
         let df = cfg.fine_dim();
-        let (fine, pair0) =
-            fine_matching(&gx, &gy, df, &patx, &paty, &coarse, cfg, params.sinkhorn_iterations, self.fine.dustbin, true);
+        let (fine, pair0) = fine_matching(
+            &gx,
+            &gy,
+            df,
+            &patx,
+            &paty,
+            &coarse,
+            cfg,
+            params.sinkhorn_iterations,
+            self.fine.dustbin,
+            true,
+        );
         timings.fine_matching += t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let lgr = local_to_global(&px.points[dl], &py.points[dl], &fine, coarse.len(), cfg, params.acceptance_radius);
+        let lgr = local_to_global(
+            &px.points[dl],
+            &py.points[dl],
+            &fine,
+            coarse.len(),
+            cfg,
+            params.acceptance_radius,
+        );
         timings.lgr += t.elapsed().as_secs_f64();
         let trace = Trace {
             clouds: [
-                CloudTrace { pyramid: px, backbone: bx, fine_features: gx, coarse_features: fx, patches: patx },
-                CloudTrace { pyramid: py, backbone: by, fine_features: gy, coarse_features: fy, patches: paty },
+                CloudTrace {
+                    pyramid: px,
+                    backbone: bx,
+                    fine_features: gx,
+                    coarse_features: fx,
+                    patches: patx,
+                },
+                CloudTrace {
+                    pyramid: py,
+                    backbone: by,
+                    fine_features: gy,
+                    coarse_features: fy,
+                    patches: paty,
+                },
             ],
             transformer: ttrace,
             coarse,

@@ -146,14 +146,23 @@ fn prepare(p: &[Point], cloud: Cloud, scale: f64, voxel: f64) -> Result<Prepared
     let c = centroid(p);
     // Centring first is exact for the model (it is translation invariant) and keeps ~1e7 coordinates
     // from eating the float64 mantissa in distances.
-    let points: Vec<Point> = p.iter().map(|q| [(q[0] - c[0]) * scale, (q[1] - c[1]) * scale, (q[2] - c[2]) * scale]).collect();
+    let points: Vec<Point> = p
+        .iter()
+        .map(|q| [(q[0] - c[0]) * scale, (q[1] - c[1]) * scale, (q[2] - c[2]) * scale])
+        .collect();
     if points.iter().all(|q| *q == points[0]) || p.iter().all(|q| q == &p[0]) {
-        return Err(Error::Degenerate { cloud, kind: Degeneracy::AllIdentical });
+        return Err(Error::Degenerate {
+            cloud,
+            kind: Degeneracy::AllIdentical,
+        });
     }
     // MODEL.md §2 (choice): second principal standard deviation below v/2 (model units) = collinear.
     let ev = covariance_eigenvalues(&points);
     if !(ev[1].max(0.0).sqrt() >= 0.5 * voxel) {
-        return Err(Error::Degenerate { cloud, kind: Degeneracy::Collinear });
+        return Err(Error::Degenerate {
+            cloud,
+            kind: Degeneracy::Collinear,
+        });
     }
     Ok(Prepared { points, centroid: c })
 }
@@ -192,12 +201,22 @@ impl Registrar {
     }
 
     /// Register with options.
-    pub fn register_with(&self, reference: &[[f64; 3]], source: &[[f64; 3]], opts: &RegisterOptions) -> Result<Registration> {
+    pub fn register_with(
+        &self,
+        reference: &[[f64; 3]],
+        source: &[[f64; 3]],
+        opts: &RegisterOptions,
+    ) -> Result<Registration> {
         self.register_traced(reference, source, opts).map(|(r, _)| r)
     }
 
     /// Register and also return every intermediate (model frame: centred and scaled inputs).
-    pub fn register_traced(&self, reference: &[[f64; 3]], source: &[[f64; 3]], opts: &RegisterOptions) -> Result<(Registration, Trace)> {
+    pub fn register_traced(
+        &self,
+        reference: &[[f64; 3]],
+        source: &[[f64; 3]],
+        opts: &RegisterOptions,
+    ) -> Result<(Registration, Trace)> {
         match opts.threads {
             Some(0) => Err(Error::InvalidOptions("threads must be ≥ 1".into())),
             Some(n) => {
@@ -211,18 +230,31 @@ impl Registrar {
         }
     }
 
-    fn run(&self, reference: &[[f64; 3]], source: &[[f64; 3]], opts: &RegisterOptions) -> Result<(Registration, Trace)> {
+    fn run(
+        &self,
+        reference: &[[f64; 3]],
+        source: &[[f64; 3]],
+        opts: &RegisterOptions,
+    ) -> Result<(Registration, Trace)> {
         let t_all = Instant::now();
         let cfg = &self.model.config;
         let scale = match opts.voxel_size {
             None => 1.0,
             Some(v) if v > 0.0 && v.is_finite() => cfg.voxel_size / v,
-            Some(v) => return Err(Error::InvalidOptions(format!("voxel_size must be positive and finite, got {v}"))),
+            Some(v) => {
+                return Err(Error::InvalidOptions(format!(
+                    "voxel_size must be positive and finite, got {v}"
+                )))
+            }
         };
         let acceptance = match opts.acceptance_radius {
             None => cfg.acceptance_radius,
             Some(r) if r > 0.0 && r.is_finite() => r * scale,
-            Some(r) => return Err(Error::InvalidOptions(format!("acceptance_radius must be positive, got {r}"))),
+            Some(r) => {
+                return Err(Error::InvalidOptions(format!(
+                    "acceptance_radius must be positive, got {r}"
+                )))
+            }
         };
         let params = RunParams {
             num_correspondences: opts.num_correspondences.unwrap_or(cfg.num_correspondences),
@@ -244,7 +276,10 @@ impl Registrar {
         let r = t_model.r;
         let cx = nalgebra::Vector3::from(x.centroid);
         let cy = nalgebra::Vector3::from(y.centroid);
-        let rigid = Rigid { r, t: cx - r * cy + t_model.t / scale };
+        let rigid = Rigid {
+            r,
+            t: cx - r * cy + t_model.t / scale,
+        };
         let dl = cfg.dense_level;
         let ix = &trace.clouds[0].pyramid.indices[dl];
         let iy = &trace.clouds[1].pyramid.indices[dl];
@@ -254,7 +289,14 @@ impl Registrar {
             .zip(&lgr.inliers)
             .map(|(f, &inl)| {
                 let (ri, si) = (ix[f.ref_idx], iy[f.src_idx]);
-                Correspondence { ref_index: ri, src_index: si, ref_point: reference[ri], src_point: source[si], score: f.score, inlier: inl }
+                Correspondence {
+                    ref_index: ri,
+                    src_index: si,
+                    ref_point: reference[ri],
+                    src_point: source[si],
+                    score: f.score,
+                    inlier: inl,
+                }
             })
             .collect();
         let inlier_count = lgr.inliers.iter().filter(|&&b| b).count();
@@ -265,7 +307,10 @@ impl Registrar {
             inlier_ratio: inlier_count as f64 / correspondences.len().max(1) as f64,
             inlier_count,
             correspondences,
-            num_superpoints: [trace.clouds[0].pyramid.indices[l].len(), trace.clouds[1].pyramid.indices[l].len()],
+            num_superpoints: [
+                trace.clouds[0].pyramid.indices[l].len(),
+                trace.clouds[1].pyramid.indices[l].len(),
+            ],
             timings,
         };
         Ok((reg, trace))

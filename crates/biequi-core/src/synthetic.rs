@@ -12,8 +12,15 @@ pub fn room(n: usize, seed: u64) -> Vec<[f64; 3]> {
     let mut boxes: Vec<([f64; 3], [f64; 3])> = Vec::new();
     for _ in 0..7 {
         let c = [r.uniform() * 5.0 + 0.5, r.uniform() * 4.0 + 0.5];
-        let s = [0.3 + r.uniform() * 0.9, 0.3 + r.uniform() * 0.9, 0.3 + r.uniform() * 1.2];
-        boxes.push(([c[0] - s[0] / 2.0, c[1] - s[1] / 2.0, 0.0], [c[0] + s[0] / 2.0, c[1] + s[1] / 2.0, s[2]]));
+        let s = [
+            0.3 + r.uniform() * 0.9,
+            0.3 + r.uniform() * 0.9,
+            0.3 + r.uniform() * 1.2,
+        ];
+        boxes.push((
+            [c[0] - s[0] / 2.0, c[1] - s[1] / 2.0, 0.0],
+            [c[0] + s[0] / 2.0, c[1] + s[1] / 2.0, s[2]],
+        ));
     }
     // rectangles: origin, edge u, edge v
     let mut rects: Vec<([f64; 3], [f64; 3], [f64; 3])> = vec![
@@ -71,4 +78,3 @@ pub fn room_pair_radius(n_room: usize, seed: u64, radius: f64) -> (Vec<[f64; 3]>
     let p = room(n_room, seed);
     (crop(&p, [2.5, 2.2, 1.0], radius), crop(&p, [3.4, 2.8, 1.0], radius))
 }
-

@@ -319,7 +319,12 @@ mod tests {
                 at = i;
             }
         }
-        assert!(worst <= tol, "{what}: worst |diff| {worst} at {at}: {} vs {}", a[at], b[at]);
+        assert!(
+            worst <= tol,
+            "{what}: worst |diff| {worst} at {at}: {} vs {}",
+            a[at],
+            b[at]
+        );
     }
 
     #[test]
@@ -360,7 +365,10 @@ mod tests {
             *x = exp_f32(*x);
         }
         let s = o[12345];
-        eprintln!("exp_f32: {:.2} ns/value ({s})", t.elapsed().as_nanos() as f64 / v.len() as f64);
+        eprintln!(
+            "exp_f32: {:.2} ns/value ({s})",
+            t.elapsed().as_nanos() as f64 / v.len() as f64
+        );
         assert!(exp_f32(f32::NEG_INFINITY) >= 0.0 && exp_f32(f32::INFINITY).is_finite());
         assert!((sigmoid(0.0) - 0.5).abs() < 1e-7 && sigmoid(-200.0) >= 0.0 && sigmoid(200.0) <= 1.0);
     }

@@ -36,7 +36,9 @@ impl GeoEmbedding {
     /// Weights under `transformer.geo`.
     pub fn new(vb: Vb<'_>, cfg: &ModelConfig) -> R<Self> {
         let dg = cfg.geo_dim;
-        let omega = (0..dg / 2).map(|t| (-2.0 * t as f64 * 10000f64.ln() / dg as f64).exp() as f32).collect();
+        let omega = (0..dg / 2)
+            .map(|t| (-2.0 * t as f64 * 10000f64.ln() / dg as f64).exp() as f32)
+            .collect();
         Ok(Self {
             dist_proj: Linear::new(vb.pp("dist_proj"), dg, dg, true)?,
             angle_proj: Linear::new(vb.pp("angle_proj"), dg, dg, true)?,
@@ -124,7 +126,18 @@ impl GeoEmbedding {
         let tscale = ANGLE_TABLE_INTERVALS as f64 / (180.0 / self.sigma_a);
         let hstep = ((180.0 / self.sigma_a) / ANGLE_TABLE_INTERVALS as f64) as f32;
         let dstart = (ANGLE_TABLE_INTERVALS + 1) * dg;
-        let ctx = GeoCtx { x, anchors: &anchors, ka, wd, bd, inv_sa, table, tscale, hstep, dstart };
+        let ctx = GeoCtx {
+            x,
+            anchors: &anchors,
+            ka,
+            wd,
+            bd,
+            inv_sa,
+            table,
+            tscale,
+            hstep,
+            dstart,
+        };
         out.par_chunks_mut(GEO_ROWS * n * dg).enumerate().for_each(|(ci, blk)| {
             #[cfg(target_arch = "x86_64")]
             if use_avx2() {
@@ -174,7 +187,11 @@ impl GeoEmbedding {
                     let ang = if j == i {
                         0.0
                     } else {
-                        let cr = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+                        let cr = [
+                            a[1] * b[2] - a[2] * b[1],
+                            a[2] * b[0] - a[0] * b[2],
+                            a[0] * b[1] - a[1] * b[0],
+                        ];
                         let sn = (cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2]).sqrt();
                         let cs = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
                         sn.atan2(cs) * inv_sa
@@ -297,9 +314,15 @@ fn add_vector_logits(e: &mut [Vec<f32>], qv: &[f32], kv: &[f32], _nq: usize, nk:
     let heads = e.len();
     for (h, eh) in e.iter_mut().enumerate() {
         eh.par_chunks_mut(nk).enumerate().for_each(|(i, row)| {
-            let qi = [qv[(i * 3) * heads + h], qv[(i * 3 + 1) * heads + h], qv[(i * 3 + 2) * heads + h]];
+            let qi = [
+                qv[(i * 3) * heads + h],
+                qv[(i * 3 + 1) * heads + h],
+                qv[(i * 3 + 2) * heads + h],
+            ];
             for (j, r) in row.iter_mut().enumerate() {
-                *r += qi[0] * kv[(j * 3) * heads + h] + qi[1] * kv[(j * 3 + 1) * heads + h] + qi[2] * kv[(j * 3 + 2) * heads + h];
+                *r += qi[0] * kv[(j * 3) * heads + h]
+                    + qi[1] * kv[(j * 3 + 1) * heads + h]
+                    + qi[2] * kv[(j * 3 + 2) * heads + h];
             }
         });
     }
@@ -618,8 +641,10 @@ impl Block {
         );
         x.s = sx;
         y.s = sy;
-        let (mut nx, mut ny) =
-            rayon::join(|| self.pair_attn.forward(x, &y_pre, &a_xy), || self.pair_attn.forward(y, &x_pre, &a_yx));
+        let (mut nx, mut ny) = rayon::join(
+            || self.pair_attn.forward(x, &y_pre, &a_xy),
+            || self.pair_attn.forward(y, &x_pre, &a_yx),
+        );
         rayon::join(|| self.pair_ffn.forward(&mut nx), || self.pair_ffn.forward(&mut ny));
         *x = nx;
         *y = ny;
@@ -658,7 +683,9 @@ impl Transformer {
             in_proj_s: Linear::new(vb.pp("in_proj_s"), cfg.scalar_dims[l], d, true)?,
             in_proj_v: Linear::new(vb.pp("in_proj_v"), cfg.vector_dims[l], dv, false)?,
             geo: GeoEmbedding::new(vb.pp("geo"), cfg)?,
-            blocks: (0..cfg.num_blocks).map(|b| Block::new(vb.pp("blocks").pp(b), cfg)).collect::<R<_>>()?,
+            blocks: (0..cfg.num_blocks)
+                .map(|b| Block::new(vb.pp("blocks").pp(b), cfg))
+                .collect::<R<_>>()?,
             out_proj: Linear::new(vb.pp("out_proj"), d, d, true)?,
         })
     }
@@ -737,7 +764,11 @@ mod tests {
                 for &m in &anchors[i] {
                     let a = nalgebra::Vector3::from(x[m]) - nalgebra::Vector3::from(x[i]);
                     let b = nalgebra::Vector3::from(x[j]) - nalgebra::Vector3::from(x[i]);
-                    let ang = if i == j { 0.0 } else { a.cross(&b).norm().atan2(a.dot(&b)).to_degrees() / g.sigma_a };
+                    let ang = if i == j {
+                        0.0
+                    } else {
+                        a.cross(&b).norm().atan2(a.dot(&b)).to_degrees() / g.sigma_a
+                    };
                     g.sinusoid(ang as f32, &mut s);
                     for (bb, v) in best.iter_mut().zip(g.angle_proj.forward(&s, 1)) {
                         *bb = bb.max(v);
@@ -760,10 +791,16 @@ mod tests {
         let store = VarStore::random(9);
         let g = GeoEmbedding::new(store.root().pp("geo"), &cfg).unwrap();
         let mut r = SplitMix64::new(4);
-        let x: Vec<Point> = (0..40).map(|_| [r.uniform() * 3.0, r.uniform() * 3.0, r.uniform()]).collect();
+        let x: Vec<Point> = (0..40)
+            .map(|_| [r.uniform() * 3.0, r.uniform() * 3.0, r.uniform()])
+            .collect();
         let fast = g.forward(&x);
         let slow = geo_naive(&g, &x);
-        let worst = fast.iter().zip(&slow).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        let worst = fast
+            .iter()
+            .zip(&slow)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
         assert!(worst < 2e-5, "worst {worst}");
     }
 
@@ -774,7 +811,9 @@ mod tests {
         let store = VarStore::random(9);
         let g = GeoEmbedding::new(store.root().pp("geo"), &cfg).unwrap();
         let mut r = SplitMix64::new(5);
-        let x: Vec<Point> = (0..57).map(|_| [r.uniform() * 3.0, r.uniform() * 3.0, r.uniform()]).collect();
+        let x: Vec<Point> = (0..57)
+            .map(|_| [r.uniform() * 3.0, r.uniform() * 3.0, r.uniform()])
+            .collect();
         crate::tensor::set_scalar_only(true);
         let base = g.forward(&x);
         crate::tensor::set_scalar_only(false);

@@ -48,17 +48,26 @@ pub struct VarStore {
 impl VarStore {
     /// A store backed by loaded tensors.
     pub fn from_tensors(t: HashMap<String, Tensor>) -> Self {
-        Self { source: Source::File(t), used: Mutex::new(BTreeMap::new()) }
+        Self {
+            source: Source::File(t),
+            used: Mutex::new(BTreeMap::new()),
+        }
     }
 
     /// A store that invents seeded random tensors on request.
     pub fn random(seed: u64) -> Self {
-        Self { source: Source::Random(seed), used: Mutex::new(BTreeMap::new()) }
+        Self {
+            source: Source::Random(seed),
+            used: Mutex::new(BTreeMap::new()),
+        }
     }
 
     /// The root builder.
     pub fn root(&self) -> Vb<'_> {
-        Vb { store: self, prefix: String::new() }
+        Vb {
+            store: self,
+            prefix: String::new(),
+        }
     }
 
     /// Names present in the file that were never requested (sorted).
@@ -82,7 +91,9 @@ impl VarStore {
     fn get(&self, name: &str, shape: &[usize], init: Init) -> Result<Vec<f32>, WeightsError> {
         let t = match &self.source {
             Source::File(t) => {
-                let t = t.get(name).ok_or_else(|| WeightsError::MissingTensor { name: name.to_string() })?;
+                let t = t
+                    .get(name)
+                    .ok_or_else(|| WeightsError::MissingTensor { name: name.to_string() })?;
                 if t.shape != shape {
                     return Err(WeightsError::ShapeMismatch {
                         name: name.to_string(),
@@ -104,11 +115,17 @@ impl VarStore {
                         }
                     })
                     .collect();
-                Tensor { shape: shape.to_vec(), data }
+                Tensor {
+                    shape: shape.to_vec(),
+                    data,
+                }
             }
         };
         let data = t.data.clone();
-        self.used.lock().unwrap_or_else(|e| e.into_inner()).insert(name.to_string(), t);
+        self.used
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(name.to_string(), t);
         Ok(data)
     }
 }
@@ -124,8 +141,15 @@ pub struct Vb<'a> {
 impl<'a> Vb<'a> {
     /// Descend one level of the name tree.
     pub fn pp(&self, name: impl std::fmt::Display) -> Vb<'a> {
-        let prefix = if self.prefix.is_empty() { name.to_string() } else { format!("{}.{}", self.prefix, name) };
-        Vb { store: self.store, prefix }
+        let prefix = if self.prefix.is_empty() {
+            name.to_string()
+        } else {
+            format!("{}.{}", self.prefix, name)
+        };
+        Vb {
+            store: self.store,
+            prefix,
+        }
     }
 
     /// The full name of `name` under this prefix.
@@ -160,11 +184,15 @@ impl ModelWeights {
         let st = SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Parse(e.to_string()))?;
         let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| WeightsError::Parse(e.to_string()))?;
         let md = meta.metadata().clone().unwrap_or_default();
-        let version = md.get("format_version").ok_or(WeightsError::MissingMetadata("format_version"))?;
+        let version = md
+            .get("format_version")
+            .ok_or(WeightsError::MissingMetadata("format_version"))?;
         if version != "1" {
             return Err(WeightsError::FormatVersion { found: version.clone() });
         }
-        let arch = md.get("architecture").ok_or(WeightsError::MissingMetadata("architecture"))?;
+        let arch = md
+            .get("architecture")
+            .ok_or(WeightsError::MissingMetadata("architecture"))?;
         if arch != "biequiformer" {
             return Err(WeightsError::Architecture { found: arch.clone() });
         }
@@ -176,16 +204,32 @@ impl ModelWeights {
         for name in names {
             let view = st.tensor(&name).map_err(|e| WeightsError::Parse(e.to_string()))?;
             if view.dtype() != Dtype::F32 {
-                return Err(WeightsError::Dtype { name, got: format!("{:?}", view.dtype()) });
+                return Err(WeightsError::Dtype {
+                    name,
+                    got: format!("{:?}", view.dtype()),
+                });
             }
-            let data: Vec<f32> =
-                view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+            let data: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect();
             if data.iter().any(|v| !v.is_finite()) {
                 return Err(WeightsError::NonFiniteTensor { name });
             }
-            map.insert(name, Tensor { shape: view.shape().to_vec(), data });
+            map.insert(
+                name,
+                Tensor {
+                    shape: view.shape().to_vec(),
+                    data,
+                },
+            );
         }
-        Ok(Self { config, name: md.get("name").cloned(), store: VarStore::from_tensors(map) })
+        Ok(Self {
+            config,
+            name: md.get("name").cloned(),
+            store: VarStore::from_tensors(map),
+        })
     }
 
     /// A valid in-memory weight file of a seeded random model of `config` (for tests, docs and benches
@@ -210,12 +254,21 @@ impl ModelWeights {
         meta.insert("config".into(), config.to_json());
         let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
             .iter()
-            .map(|(k, t)| (k.clone(), t.shape.clone(), t.data.iter().flat_map(|x| x.to_le_bytes()).collect()))
+            .map(|(k, t)| {
+                (
+                    k.clone(),
+                    t.shape.clone(),
+                    t.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+                )
+            })
             .collect();
         let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
             .iter()
             .map(|(k, s, b)| {
-                (k.clone(), safetensors::tensor::TensorView::new(Dtype::F32, s.clone(), b).expect("consistent"))
+                (
+                    k.clone(),
+                    safetensors::tensor::TensorView::new(Dtype::F32, s.clone(), b).expect("consistent"),
+                )
             })
             .collect();
         safetensors::serialize(views, Some(meta)).expect("serialise")
@@ -282,13 +335,36 @@ pub fn read_any(bytes: &[u8]) -> Result<(BTreeMap<String, AnyTensor>, HashMap<St
     for (name, view) in st.tensors() {
         let b = view.data();
         let data: Vec<f64> = match view.dtype() {
-            Dtype::F32 => b.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-            Dtype::F64 => b.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().unwrap())).collect(),
-            Dtype::I64 => b.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-            Dtype::I32 => b.chunks_exact(4).map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f64).collect(),
-            d => return Err(WeightsError::Dtype { name, got: format!("{d:?}") }),
+            Dtype::F32 => b
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()) as f64)
+                .collect(),
+            Dtype::F64 => b
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+                .collect(),
+            Dtype::I64 => b
+                .chunks_exact(8)
+                .map(|c| i64::from_le_bytes(c.try_into().unwrap()) as f64)
+                .collect(),
+            Dtype::I32 => b
+                .chunks_exact(4)
+                .map(|c| i32::from_le_bytes(c.try_into().unwrap()) as f64)
+                .collect(),
+            d => {
+                return Err(WeightsError::Dtype {
+                    name,
+                    got: format!("{d:?}"),
+                })
+            }
         };
-        out.insert(name, AnyTensor { shape: view.shape().to_vec(), data });
+        out.insert(
+            name,
+            AnyTensor {
+                shape: view.shape().to_vec(),
+                data,
+            },
+        );
     }
     Ok((out, meta.metadata().clone().unwrap_or_default()))
 }
@@ -306,11 +382,22 @@ impl ModelWeights {
     pub fn serialize_raw(tensors: &BTreeMap<String, Tensor>, meta: HashMap<String, String>) -> Vec<u8> {
         let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
             .iter()
-            .map(|(k, t)| (k.clone(), t.shape.clone(), t.data.iter().flat_map(|x| x.to_le_bytes()).collect()))
+            .map(|(k, t)| {
+                (
+                    k.clone(),
+                    t.shape.clone(),
+                    t.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
+                )
+            })
             .collect();
         let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
             .iter()
-            .map(|(k, s, b)| (k.clone(), safetensors::tensor::TensorView::new(Dtype::F32, s.clone(), b).expect("consistent")))
+            .map(|(k, s, b)| {
+                (
+                    k.clone(),
+                    safetensors::tensor::TensorView::new(Dtype::F32, s.clone(), b).expect("consistent"),
+                )
+            })
             .collect();
         safetensors::serialize(views, Some(meta)).expect("serialise")
     }

@@ -31,18 +31,42 @@ pub fn parse_records<const R: usize, const C: usize>(text: &str) -> Result<Vec<R
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
     let mut out = Vec::new();
     while let Some((no, head)) = lines.next() {
-        let h: Vec<usize> = head.split_whitespace().map(|t| t.parse()).collect::<Result<_, _>>().map_err(|_| ParseError::Line { line: no + 1, message: format!("expected a header `i j n`, got {head:?}") })?;
+        let h: Vec<usize> = head
+            .split_whitespace()
+            .map(|t| t.parse())
+            .collect::<Result<_, _>>()
+            .map_err(|_| ParseError::Line {
+                line: no + 1,
+                message: format!("expected a header `i j n`, got {head:?}"),
+            })?;
         let [i, j, n] = h[..] else {
-            return Err(ParseError::Line { line: no + 1, message: format!("expected a header `i j n`, got {head:?}") });
+            return Err(ParseError::Line {
+                line: no + 1,
+                message: format!("expected a header `i j n`, got {head:?}"),
+            });
         };
         let mut m = [[0.0; C]; R];
         for row in m.iter_mut() {
             let Some((no, l)) = lines.next() else {
-                return Err(ParseError::Truncated { read: out.len(), expected: out.len() + 1, what: "records" });
+                return Err(ParseError::Truncated {
+                    read: out.len(),
+                    expected: out.len() + 1,
+                    what: "records",
+                });
             };
-            let v: Vec<f64> = l.split_whitespace().map(|t| t.parse()).collect::<Result<_, _>>().map_err(|_| ParseError::Line { line: no + 1, message: format!("not {C} numbers: {l:?}") })?;
+            let v: Vec<f64> = l
+                .split_whitespace()
+                .map(|t| t.parse())
+                .collect::<Result<_, _>>()
+                .map_err(|_| ParseError::Line {
+                    line: no + 1,
+                    message: format!("not {C} numbers: {l:?}"),
+                })?;
             if v.len() != C {
-                return Err(ParseError::Line { line: no + 1, message: format!("expected {C} numbers, got {}", v.len()) });
+                return Err(ParseError::Line {
+                    line: no + 1,
+                    message: format!("expected {C} numbers, got {}", v.len()),
+                });
             }
             row.copy_from_slice(&v);
         }
@@ -53,7 +77,10 @@ pub fn parse_records<const R: usize, const C: usize>(text: &str) -> Result<Vec<R
 
 fn read<const R: usize, const C: usize>(path: &Path) -> Result<Vec<Record<R, C>>, IoError> {
     let text = std::fs::read_to_string(path).map_err(|e| IoError::io(path, e))?;
-    parse_records(&text).map_err(|source| IoError::Benchmark { path: path.to_path_buf(), source })
+    parse_records(&text).map_err(|source| IoError::Benchmark {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Read a `gt.log` file.
@@ -78,8 +105,14 @@ mod tests {
         let info: String = "0 6 60\n".to_string() + &" 5.0e+03 0 0 0 0 0\n".repeat(6);
         let r: Vec<GtInfoRecord> = parse_records(&info).unwrap();
         assert_eq!(r[0].m[5][0], 5000.0);
-        assert_eq!(parse_records::<4, 4>("0 1 2\n1 0 0 0\n").unwrap_err().to_string(), "truncated after 0 of 1 records");
+        assert_eq!(
+            parse_records::<4, 4>("0 1 2\n1 0 0 0\n").unwrap_err().to_string(),
+            "truncated after 0 of 1 records"
+        );
         assert!(parse_records::<4, 4>("0 1\n").is_err());
-        assert!(parse_records::<4, 4>("0 1 2\n1 0 0\n").unwrap_err().to_string().starts_with("line 2: expected 4 numbers"));
+        assert!(parse_records::<4, 4>("0 1 2\n1 0 0\n")
+            .unwrap_err()
+            .to_string()
+            .starts_with("line 2: expected 4 numbers"));
     }
 }

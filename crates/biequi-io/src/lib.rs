@@ -193,7 +193,10 @@ impl IoError {
     }
 
     pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
-        IoError::Io { path: path.to_path_buf(), source }
+        IoError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 }
 
@@ -213,8 +216,14 @@ pub fn parse(format: Format, bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
 pub fn read_point_cloud(path: impl AsRef<Path>) -> Result<Vec<Point>, IoError> {
     let path = path.as_ref();
     let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
-    let format = Format::detect(path, &bytes).ok_or_else(|| IoError::UnknownFormat { path: path.to_path_buf() })?;
-    let wrap = |source| IoError::Parse { path: path.to_path_buf(), format, source };
+    let format = Format::detect(path, &bytes).ok_or_else(|| IoError::UnknownFormat {
+        path: path.to_path_buf(),
+    })?;
+    let wrap = |source| IoError::Parse {
+        path: path.to_path_buf(),
+        format,
+        source,
+    };
     let points = parse(format, &bytes).map_err(wrap)?;
     if points.is_empty() {
         return Err(wrap(ParseError::Empty));
@@ -229,7 +238,10 @@ mod tests {
     #[test]
     fn detection_prefers_magic() {
         assert_eq!(Format::detect(Path::new("a.txt"), b"ply\nformat"), Some(Format::Ply));
-        assert_eq!(Format::detect(Path::new("a.bin"), b"\x93NUMPY\x01\x00"), Some(Format::Npy));
+        assert_eq!(
+            Format::detect(Path::new("a.bin"), b"\x93NUMPY\x01\x00"),
+            Some(Format::Npy)
+        );
         assert_eq!(Format::detect(Path::new("a.PCD"), b"1 2 3"), Some(Format::Pcd));
         assert_eq!(Format::detect(Path::new("a.csv"), b"1,2,3"), Some(Format::Xyz));
         assert_eq!(Format::detect(Path::new("a.bin"), b"1 2 3"), None);
@@ -241,8 +253,13 @@ mod tests {
         let p = dir.path().join("cut.ply");
         std::fs::write(&p, b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n").unwrap();
         let e = read_point_cloud(&p).unwrap_err().to_string();
-        assert!(e.contains("cut.ply") && e.ends_with("PLY: truncated after 1 of 3 vertices"), "{e}");
-        let e = read_point_cloud(dir.path().join("missing.ply")).unwrap_err().to_string();
+        assert!(
+            e.contains("cut.ply") && e.ends_with("PLY: truncated after 1 of 3 vertices"),
+            "{e}"
+        );
+        let e = read_point_cloud(dir.path().join("missing.ply"))
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("missing.ply"), "{e}");
         let q = dir.path().join("points.bin");
         std::fs::write(&q, b"1 2 3").unwrap();

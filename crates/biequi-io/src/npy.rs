@@ -8,7 +8,9 @@ const MAGIC: &[u8] = b"\x93NUMPY";
 
 /// Value of `'key':` in a NumPy header dict (a Python literal), as raw text.
 fn dict_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
-    let k = header.find(&format!("'{key}'")).or_else(|| header.find(&format!("\"{key}\"")))?;
+    let k = header
+        .find(&format!("'{key}'"))
+        .or_else(|| header.find(&format!("\"{key}\"")))?;
     let rest = header[k + key.len() + 2..].trim_start().strip_prefix(':')?.trim_start();
     let end = if rest.starts_with('(') {
         rest.find(')')? + 1
@@ -31,9 +33,13 @@ pub fn parse_npy(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
         2 | 3 if bytes.len() >= 12 => (u32::from_le_bytes(bytes[8..12].try_into().unwrap()) as usize, 12),
         v => return Err(ParseError::Unsupported(format!("NPY version {v}"))),
     };
-    let header = bytes.get(start..start + len).ok_or_else(|| bad("header runs past the end of the file".into()))?;
+    let header = bytes
+        .get(start..start + len)
+        .ok_or_else(|| bad("header runs past the end of the file".into()))?;
     let header = std::str::from_utf8(header).map_err(|_| bad("header is not text".into()))?;
-    let descr = dict_value(header, "descr").ok_or_else(|| bad("no 'descr'".into()))?.trim_matches(['\'', '"']);
+    let descr = dict_value(header, "descr")
+        .ok_or_else(|| bad("no 'descr'".into()))?
+        .trim_matches(['\'', '"']);
     let fortran = match dict_value(header, "fortran_order") {
         Some("True") => true,
         Some("False") => false,
@@ -45,24 +51,40 @@ pub fn parse_npy(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
         .split(',')
         .map(str::trim)
         .filter(|s| !s.is_empty())
-        .map(|s| s.trim_end_matches('L').parse::<usize>().map_err(|_| bad(format!("bad shape {shape_text}"))))
+        .map(|s| {
+            s.trim_end_matches('L')
+                .parse::<usize>()
+                .map_err(|_| bad(format!("bad shape {shape_text}")))
+        })
         .collect::<Result<_, _>>()?;
     let (big, size) = match descr {
         "<f4" | "|f4" | "=f4" => (false, 4),
         "<f8" | "|f8" | "=f8" => (false, 8),
         ">f4" => (true, 4),
         ">f8" => (true, 8),
-        other => return Err(ParseError::Unsupported(format!("NPY dtype {other:?} (float32 or float64 needed)"))),
+        other => {
+            return Err(ParseError::Unsupported(format!(
+                "NPY dtype {other:?} (float32 or float64 needed)"
+            )))
+        }
     };
     let n = match shape.as_slice() {
         [n, 3] => *n,
-        _ => return Err(ParseError::Unsupported(format!("NPY shape {shape_text}: (N, 3) needed"))),
+        _ => {
+            return Err(ParseError::Unsupported(format!(
+                "NPY shape {shape_text}: (N, 3) needed"
+            )))
+        }
     };
     let data = &bytes[start + len..];
     let complete = data.len() / (3 * size);
     if complete < n {
         // C order: complete rows; Fortran order: a cut file lacks (part of) the z column.
-        return Err(ParseError::Truncated { read: if fortran { 0 } else { complete }, expected: n, what: "rows" });
+        return Err(ParseError::Truncated {
+            read: if fortran { 0 } else { complete },
+            expected: n,
+            what: "rows",
+        });
     }
     let get = |k: usize| -> f64 {
         let b = &data[k * size..(k + 1) * size];
@@ -74,14 +96,23 @@ pub fn parse_npy(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
         }
     };
     Ok((0..n)
-        .map(|i| if fortran { [get(i), get(n + i), get(2 * n + i)] } else { [get(3 * i), get(3 * i + 1), get(3 * i + 2)] })
+        .map(|i| {
+            if fortran {
+                [get(i), get(n + i), get(2 * n + i)]
+            } else {
+                [get(3 * i), get(3 * i + 1), get(3 * i + 2)]
+            }
+        })
         .collect())
 }
 
 /// Write an (N, 3) little-endian float64 C-order NPY file (what `numpy.load` reads back as `float64`).
 pub fn write_npy(path: impl AsRef<Path>, points: &[Point]) -> Result<(), IoError> {
     let path = path.as_ref();
-    let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({}, 3), }}", points.len());
+    let mut header = format!(
+        "{{'descr': '<f8', 'fortran_order': False, 'shape': ({}, 3), }}",
+        points.len()
+    );
     // Pad so that the data starts on a 64-byte boundary, ending the header with a newline.
     while (10 + header.len() + 1) % 64 != 0 {
         header.push(' ');
@@ -105,7 +136,10 @@ mod tests {
     use super::*;
 
     fn npy(descr: &str, fortran: bool, shape: &str, data: &[u8], version: u8) -> Vec<u8> {
-        let h = format!("{{'descr': '{descr}', 'fortran_order': {}, 'shape': {shape}, }}\n", if fortran { "True" } else { "False" });
+        let h = format!(
+            "{{'descr': '{descr}', 'fortran_order': {}, 'shape': {shape}, }}\n",
+            if fortran { "True" } else { "False" }
+        );
         let mut b = MAGIC.to_vec();
         b.extend([version, 0]);
         if version == 1 {
@@ -134,11 +168,26 @@ mod tests {
     #[test]
     fn rejects() {
         let d = [0u8; 48];
-        assert_eq!(parse_npy(&npy("<i4", false, "(2, 3)", &d, 1)).unwrap_err().to_string(), "unsupported NPY dtype \"<i4\" (float32 or float64 needed)");
-        assert_eq!(parse_npy(&npy("<f8", false, "(3, 2)", &d, 1)).unwrap_err().to_string(), "unsupported NPY shape (3, 2): (N, 3) needed");
-        assert_eq!(parse_npy(&npy("<f8", false, "(6,)", &d, 1)).unwrap_err().to_string(), "unsupported NPY shape (6,): (N, 3) needed");
-        assert_eq!(parse_npy(&npy("<f8", false, "(3, 3)", &d, 1)).unwrap_err().to_string(), "truncated after 2 of 3 rows");
-        assert!(matches!(parse_npy(b"\x93NUMPY\x01\x00\xff\x00{'descr'"), Err(ParseError::Header(_))));
+        assert_eq!(
+            parse_npy(&npy("<i4", false, "(2, 3)", &d, 1)).unwrap_err().to_string(),
+            "unsupported NPY dtype \"<i4\" (float32 or float64 needed)"
+        );
+        assert_eq!(
+            parse_npy(&npy("<f8", false, "(3, 2)", &d, 1)).unwrap_err().to_string(),
+            "unsupported NPY shape (3, 2): (N, 3) needed"
+        );
+        assert_eq!(
+            parse_npy(&npy("<f8", false, "(6,)", &d, 1)).unwrap_err().to_string(),
+            "unsupported NPY shape (6,): (N, 3) needed"
+        );
+        assert_eq!(
+            parse_npy(&npy("<f8", false, "(3, 3)", &d, 1)).unwrap_err().to_string(),
+            "truncated after 2 of 3 rows"
+        );
+        assert!(matches!(
+            parse_npy(b"\x93NUMPY\x01\x00\xff\x00{'descr'"),
+            Err(ParseError::Header(_))
+        ));
         assert!(parse_npy(b"not npy").is_err());
     }
 

@@ -39,8 +39,12 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
     let mut pos = 0usize;
     let mut line_no = 0usize;
     while pos < bytes.len() {
-        let end = bytes[pos..].iter().position(|&b| b == b'\n').map_or(bytes.len(), |e| pos + e);
-        let line = std::str::from_utf8(&bytes[pos..end]).map_err(|_| bad(format!("line {} is not text", line_no + 1)))?;
+        let end = bytes[pos..]
+            .iter()
+            .position(|&b| b == b'\n')
+            .map_or(bytes.len(), |e| pos + e);
+        let line =
+            std::str::from_utf8(&bytes[pos..end]).map_err(|_| bad(format!("line {} is not text", line_no + 1)))?;
         pos = (end + 1).min(bytes.len());
         line_no += 1;
         let line = line.trim();
@@ -50,12 +54,20 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
         let mut w = line.split_whitespace();
         let key = w.next().unwrap_or_default().to_ascii_uppercase();
         let rest: Vec<&str> = w.collect();
-        let num = |s: &str| s.parse::<usize>().map_err(|_| bad(format!("{key}: not a count: {s:?}")));
+        let num = |s: &str| {
+            s.parse::<usize>()
+                .map_err(|_| bad(format!("{key}: not a count: {s:?}")))
+        };
         match key.as_str() {
             "VERSION" | "VIEWPOINT" => {}
             "FIELDS" => names = rest.iter().map(|s| s.to_string()).collect(),
             "SIZE" => sizes = rest.iter().map(|s| num(s)).collect::<Result<_, _>>()?,
-            "TYPE" => types = rest.iter().map(|s| s.bytes().next().unwrap_or(b'?').to_ascii_uppercase()).collect(),
+            "TYPE" => {
+                types = rest
+                    .iter()
+                    .map(|s| s.bytes().next().unwrap_or(b'?').to_ascii_uppercase())
+                    .collect()
+            }
             "COUNT" => counts = rest.iter().map(|s| num(s)).collect::<Result<_, _>>()?,
             "WIDTH" => width = Some(num(rest.first().copied().unwrap_or(""))?),
             "HEIGHT" => height = num(rest.first().copied().unwrap_or(""))?,
@@ -80,11 +92,20 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
             counts.len()
         )));
     }
-    let fields: Vec<Field> = (0..names.len()).map(|i| Field { ty: types[i], size: sizes[i], count: counts[i] }).collect();
+    let fields: Vec<Field> = (0..names.len())
+        .map(|i| Field {
+            ty: types[i],
+            size: sizes[i],
+            count: counts[i],
+        })
+        .collect();
     for (n, f) in names.iter().zip(&fields) {
         let ok = matches!((f.ty, f.size), (b'F', 4 | 8) | (b'I' | b'U', 1 | 2 | 4 | 8));
         if !ok {
-            return Err(bad(format!("field {n}: unsupported TYPE {} SIZE {}", f.ty as char, f.size)));
+            return Err(bad(format!(
+                "field {n}: unsupported TYPE {} SIZE {}",
+                f.ty as char, f.size
+            )));
         }
     }
     let n = match (points, width) {
@@ -98,25 +119,54 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
         _ => return Err(ParseError::MissingXyz("field")),
     };
     // Column (ascii) and byte offset (binary) of each field's first element.
-    let cols: Vec<usize> = fields.iter().scan(0, |a, f| { let o = *a; *a += f.count; Some(o) }).collect();
-    let offs: Vec<usize> = fields.iter().scan(0, |a, f| { let o = *a; *a += f.count * f.size; Some(o) }).collect();
+    let cols: Vec<usize> = fields
+        .iter()
+        .scan(0, |a, f| {
+            let o = *a;
+            *a += f.count;
+            Some(o)
+        })
+        .collect();
+    let offs: Vec<usize> = fields
+        .iter()
+        .scan(0, |a, f| {
+            let o = *a;
+            *a += f.count * f.size;
+            Some(o)
+        })
+        .collect();
     let body = &bytes[pos..];
     let mut out = Vec::with_capacity(n.min(body.len()));
     match data.as_str() {
         "ascii" => {
-            let text = std::str::from_utf8(body).map_err(|_| ParseError::Line { line: line_no + 1, message: "data is not text".into() })?;
+            let text = std::str::from_utf8(body).map_err(|_| ParseError::Line {
+                line: line_no + 1,
+                message: "data is not text".into(),
+            })?;
             let ncols: usize = fields.iter().map(|f| f.count).sum();
             let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
             for read in 0..n {
                 let Some((i, l)) = lines.next() else {
-                    return Err(ParseError::Truncated { read, expected: n, what: "points" });
+                    return Err(ParseError::Truncated {
+                        read,
+                        expected: n,
+                        what: "points",
+                    });
                 };
                 let no = line_no + 1 + i;
                 let t: Vec<&str> = l.split_whitespace().collect();
                 if t.len() < ncols {
-                    return Err(ParseError::Line { line: no, message: format!("expected {ncols} values, got {}", t.len()) });
+                    return Err(ParseError::Line {
+                        line: no,
+                        message: format!("expected {ncols} values, got {}", t.len()),
+                    });
                 }
-                let g = |c: usize| t[cols[c]].parse::<f64>().map_err(|_| ParseError::Line { line: no, message: format!("not a number: {:?}", t[cols[c]]) });
+                let g = |c: usize| {
+                    t[cols[c]].parse::<f64>().map_err(|_| ParseError::Line {
+                        line: no,
+                        message: format!("not a number: {:?}", t[cols[c]]),
+                    })
+                };
                 out.push([g(ix)?, g(iy)?, g(iz)?]);
             }
         }
@@ -124,7 +174,11 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
             let stride: usize = fields.iter().map(|f| f.count * f.size).sum();
             let complete = body.len() / stride;
             if complete < n {
-                return Err(ParseError::Truncated { read: complete, expected: n, what: "points" });
+                return Err(ParseError::Truncated {
+                    read: complete,
+                    expected: n,
+                    what: "points",
+                });
             }
             for r in body.chunks_exact(stride).take(n) {
                 let g = |c: usize| decode(fields[c], &r[offs[c]..]);
@@ -132,7 +186,9 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
             }
         }
         "binary_compressed" => {
-            return Err(ParseError::Unsupported("PCD DATA binary_compressed (convert with `pcl_convert_pcd_ascii_binary IN OUT 1`)".into()))
+            return Err(ParseError::Unsupported(
+                "PCD DATA binary_compressed (convert with `pcl_convert_pcd_ascii_binary IN OUT 1`)".into(),
+            ))
         }
         other => return Err(bad(format!("unknown DATA {other:?}"))),
     }
@@ -148,11 +204,20 @@ mod tests {
     #[test]
     fn ascii() {
         let s = format!("{HEAD}DATA ascii\n1 2 3 4278190080 0 0 1\n-4.5 5 6e-1 0 0 1 0\n");
-        assert_eq!(parse_pcd(s.as_bytes()).unwrap(), vec![[1.0, 2.0, 3.0], [-4.5, 5.0, 0.6]]);
+        assert_eq!(
+            parse_pcd(s.as_bytes()).unwrap(),
+            vec![[1.0, 2.0, 3.0], [-4.5, 5.0, 0.6]]
+        );
         let cut = format!("{HEAD}DATA ascii\n1 2 3 4278190080 0 0 1\n");
-        assert_eq!(parse_pcd(cut.as_bytes()).unwrap_err().to_string(), "truncated after 1 of 2 points");
+        assert_eq!(
+            parse_pcd(cut.as_bytes()).unwrap_err().to_string(),
+            "truncated after 1 of 2 points"
+        );
         let short = format!("{HEAD}DATA ascii\n1 2 3\n");
-        assert_eq!(parse_pcd(short.as_bytes()).unwrap_err().to_string(), "line 12: expected 7 values, got 3");
+        assert_eq!(
+            parse_pcd(short.as_bytes()).unwrap_err().to_string(),
+            "line 12: expected 7 values, got 3"
+        );
     }
 
     #[test]
@@ -166,19 +231,32 @@ mod tests {
             b.extend([0u8; 12]);
         }
         assert_eq!(parse_pcd(&b).unwrap(), vec![[1.0, 2.0, 3.0], [-1.0, 0.5, 1e-3]]);
-        assert_eq!(parse_pcd(&b[..b.len() - 1]).unwrap_err(), ParseError::Truncated { read: 1, expected: 2, what: "points" });
+        assert_eq!(
+            parse_pcd(&b[..b.len() - 1]).unwrap_err(),
+            ParseError::Truncated {
+                read: 1,
+                expected: 2,
+                what: "points"
+            }
+        );
     }
 
     #[test]
     fn unsupported_and_malformed() {
         let s = format!("{HEAD}DATA binary_compressed\n\x01\x02");
-        assert!(parse_pcd(s.as_bytes()).unwrap_err().to_string().starts_with("unsupported PCD DATA binary_compressed"));
+        assert!(parse_pcd(s.as_bytes())
+            .unwrap_err()
+            .to_string()
+            .starts_with("unsupported PCD DATA binary_compressed"));
         let no_xyz = "FIELDS a b c\nSIZE 4 4 4\nTYPE F F F\nPOINTS 1\nDATA ascii\n1 2 3\n";
         assert_eq!(parse_pcd(no_xyz.as_bytes()).unwrap_err().to_string(), "no x/y/z field");
         let mismatch = "FIELDS x y z\nSIZE 4 4\nTYPE F F F\nPOINTS 1\nDATA ascii\n1 2 3\n";
         assert!(matches!(parse_pcd(mismatch.as_bytes()), Err(ParseError::Header(_))));
         let f2 = "FIELDS x y z\nSIZE 2 4 4\nTYPE F F F\nPOINTS 1\nDATA ascii\n1 2 3\n";
-        assert!(parse_pcd(f2.as_bytes()).unwrap_err().to_string().contains("field x: unsupported TYPE F SIZE 2"));
+        assert!(parse_pcd(f2.as_bytes())
+            .unwrap_err()
+            .to_string()
+            .contains("field x: unsupported TYPE F SIZE 2"));
         assert!(matches!(parse_pcd(b"FIELDS x y z\n"), Err(ParseError::Header(_))));
     }
 }

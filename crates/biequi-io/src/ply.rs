@@ -47,7 +47,11 @@ impl Scalar {
         macro_rules! num {
             ($t:ty) => {{
                 let a = b.try_into().expect("slice of the type's size");
-                if big { <$t>::from_be_bytes(a) as f64 } else { <$t>::from_le_bytes(a) as f64 }
+                if big {
+                    <$t>::from_be_bytes(a) as f64
+                } else {
+                    <$t>::from_le_bytes(a) as f64
+                }
             }};
         }
         match self {
@@ -119,16 +123,32 @@ fn parse_header(text: &str) -> Result<(Encoding, Vec<Element>), ParseError> {
                 })
             }
             ["element", name, count] => {
-                let count = count.parse().map_err(|_| bad(format!("bad count {count:?} of element {name}")))?;
-                elements.push(Element { name: name.to_string(), count, props: Vec::new() });
+                let count = count
+                    .parse()
+                    .map_err(|_| bad(format!("bad count {count:?} of element {name}")))?;
+                elements.push(Element {
+                    name: name.to_string(),
+                    count,
+                    props: Vec::new(),
+                });
             }
             ["property", "list", count, item, _name] => {
-                let e = elements.last_mut().ok_or_else(|| bad("property before any element".into()))?;
-                e.props.push(Property::List { count: Scalar::parse(count)?, item: Scalar::parse(item)? });
+                let e = elements
+                    .last_mut()
+                    .ok_or_else(|| bad("property before any element".into()))?;
+                e.props.push(Property::List {
+                    count: Scalar::parse(count)?,
+                    item: Scalar::parse(item)?,
+                });
             }
             ["property", ty, name] => {
-                let e = elements.last_mut().ok_or_else(|| bad("property before any element".into()))?;
-                e.props.push(Property::Scalar { name: name.to_string(), ty: Scalar::parse(ty)? });
+                let e = elements
+                    .last_mut()
+                    .ok_or_else(|| bad("property before any element".into()))?;
+                e.props.push(Property::Scalar {
+                    name: name.to_string(),
+                    ty: Scalar::parse(ty)?,
+                });
             }
             ["property", ..] | ["element", ..] | ["format"] => return Err(bad(format!("malformed line {line:?}"))),
             _ => {} // comment, obj_info, end_header, blank
@@ -143,10 +163,16 @@ pub fn parse_ply(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
     let end = header_end(bytes)?;
     let header = std::str::from_utf8(&bytes[..end]).map_err(|_| ParseError::Header("header is not UTF-8".into()))?;
     let (encoding, elements) = parse_header(header)?;
-    let vi = elements.iter().position(|e| e.name == "vertex").ok_or(ParseError::MissingXyz("vertex element"))?;
+    let vi = elements
+        .iter()
+        .position(|e| e.name == "vertex")
+        .ok_or(ParseError::MissingXyz("vertex element"))?;
     let vertex = &elements[vi];
     let find = |n: &str| {
-        vertex.props.iter().position(|p| matches!(p, Property::Scalar { name, .. } if name == n))
+        vertex
+            .props
+            .iter()
+            .position(|p| matches!(p, Property::Scalar { name, .. } if name == n))
     };
     let xyz = match (find("x"), find("y"), find("z")) {
         (Some(x), Some(y), Some(z)) => [x, y, z],
@@ -160,13 +186,30 @@ pub fn parse_ply(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
     }
 }
 
-fn read_ascii(header_lines: usize, body: &[u8], elements: &[Element], vi: usize, xyz: [usize; 3]) -> Result<Vec<Point>, ParseError> {
-    let text = std::str::from_utf8(body).map_err(|_| ParseError::Line { line: header_lines + 1, message: "body is not UTF-8 text".into() })?;
-    let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1 + header_lines, l)).filter(|(_, l)| !l.trim().is_empty());
+fn read_ascii(
+    header_lines: usize,
+    body: &[u8],
+    elements: &[Element],
+    vi: usize,
+    xyz: [usize; 3],
+) -> Result<Vec<Point>, ParseError> {
+    let text = std::str::from_utf8(body).map_err(|_| ParseError::Line {
+        line: header_lines + 1,
+        message: "body is not UTF-8 text".into(),
+    })?;
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1 + header_lines, l))
+        .filter(|(_, l)| !l.trim().is_empty());
     for e in &elements[..vi] {
         for read in 0..e.count {
             if lines.next().is_none() {
-                return Err(ParseError::Truncated { read, expected: e.count, what: "elements before the vertices" });
+                return Err(ParseError::Truncated {
+                    read,
+                    expected: e.count,
+                    what: "elements before the vertices",
+                });
             }
         }
     }
@@ -175,37 +218,61 @@ fn read_ascii(header_lines: usize, body: &[u8], elements: &[Element], vi: usize,
     // Column of each scalar property when the vertex has no list property (the common case).
     for read in 0..v.count {
         let Some((no, line)) = lines.next() else {
-            return Err(ParseError::Truncated { read, expected: v.count, what: "vertices" });
+            return Err(ParseError::Truncated {
+                read,
+                expected: v.count,
+                what: "vertices",
+            });
         };
         let tokens: Vec<&str> = line.split_whitespace().collect();
         let mut col = 0;
         let mut p = [0.0; 3];
         for (k, prop) in v.props.iter().enumerate() {
-            let tok = |c: usize| tokens.get(c).copied().ok_or_else(|| ParseError::Line { line: no, message: format!("expected at least {} values, got {}", c + 1, tokens.len()) });
+            let tok = |c: usize| {
+                tokens.get(c).copied().ok_or_else(|| ParseError::Line {
+                    line: no,
+                    message: format!("expected at least {} values, got {}", c + 1, tokens.len()),
+                })
+            };
             match prop {
                 Property::Scalar { .. } => {
                     if let Some(axis) = xyz.iter().position(|&i| i == k) {
                         let t = tok(col)?;
-                        p[axis] = t.parse().map_err(|_| ParseError::Line { line: no, message: format!("not a number: {t:?}") })?;
+                        p[axis] = t.parse().map_err(|_| ParseError::Line {
+                            line: no,
+                            message: format!("not a number: {t:?}"),
+                        })?;
                     }
                     col += 1;
                 }
                 Property::List { .. } => {
                     let t = tok(col)?;
-                    let n: usize = t.parse().map_err(|_| ParseError::Line { line: no, message: format!("bad list length {t:?}") })?;
+                    let n: usize = t.parse().map_err(|_| ParseError::Line {
+                        line: no,
+                        message: format!("bad list length {t:?}"),
+                    })?;
                     col += 1 + n;
                 }
             }
         }
         if col > tokens.len() {
-            return Err(ParseError::Line { line: no, message: format!("expected {col} values, got {}", tokens.len()) });
+            return Err(ParseError::Line {
+                line: no,
+                message: format!("expected {col} values, got {}", tokens.len()),
+            });
         }
         out.push(p);
     }
     Ok(out)
 }
 
-fn read_binary(body: &[u8], elements: &[Element], vi: usize, xyz: [usize; 3], big: bool) -> Result<Vec<Point>, ParseError> {
+fn read_binary(
+    body: &[u8],
+    elements: &[Element],
+    vi: usize,
+    xyz: [usize; 3],
+    big: bool,
+) -> Result<Vec<Point>, ParseError> {
     let mut pos = 0usize;
     // Skip one element instance; `None` when the data ends inside it.
     let skip = |pos: &mut usize, e: &Element| -> Option<()> {
@@ -222,16 +289,41 @@ fn read_binary(body: &[u8], elements: &[Element], vi: usize, xyz: [usize; 3], bi
     };
     for e in &elements[..vi] {
         for read in 0..e.count {
-            skip(&mut pos, e).ok_or(ParseError::Truncated { read, expected: e.count, what: "elements before the vertices" })?;
+            skip(&mut pos, e).ok_or(ParseError::Truncated {
+                read,
+                expected: e.count,
+                what: "elements before the vertices",
+            })?;
         }
     }
     let v = &elements[vi];
-    let fixed: Option<Vec<Scalar>> = v.props.iter().map(|p| if let Property::Scalar { ty, .. } = p { Some(*ty) } else { None }).collect();
-    let truncated = |read| ParseError::Truncated { read, expected: v.count, what: "vertices" };
+    let fixed: Option<Vec<Scalar>> = v
+        .props
+        .iter()
+        .map(|p| {
+            if let Property::Scalar { ty, .. } = p {
+                Some(*ty)
+            } else {
+                None
+            }
+        })
+        .collect();
+    let truncated = |read| ParseError::Truncated {
+        read,
+        expected: v.count,
+        what: "vertices",
+    };
     let mut out = Vec::with_capacity(v.count.min(body.len()));
     if let Some(types) = fixed {
         // Fixed stride: one slice per vertex.
-        let offs: Vec<usize> = types.iter().scan(0, |a, t| { let o = *a; *a += t.size(); Some(o) }).collect();
+        let offs: Vec<usize> = types
+            .iter()
+            .scan(0, |a, t| {
+                let o = *a;
+                *a += t.size();
+                Some(o)
+            })
+            .collect();
         let stride: usize = types.iter().map(|t| t.size()).sum();
         let data = &body[pos.min(body.len())..];
         let complete = data.len().checked_div(stride).unwrap_or(v.count);
@@ -316,7 +408,11 @@ mod tests {
         for p in pts {
             if extra {
                 b.push(200);
-                b.extend(if big { 0.5f64.to_be_bytes() } else { 0.5f64.to_le_bytes() });
+                b.extend(if big {
+                    0.5f64.to_be_bytes()
+                } else {
+                    0.5f64.to_le_bytes()
+                });
             }
             for v in p {
                 b.extend(if big { v.to_be_bytes() } else { v.to_le_bytes() });
@@ -344,7 +440,11 @@ mod tests {
         let want: Vec<Point> = pts.iter().map(|p| p.map(|v| v as f64)).collect();
         for big in [false, true] {
             for extra in [false, true] {
-                assert_eq!(parse_ply(&binary(big, extra, &pts)).unwrap(), want, "big={big} extra={extra}");
+                assert_eq!(
+                    parse_ply(&binary(big, extra, &pts)).unwrap(),
+                    want,
+                    "big={big} extra={extra}"
+                );
             }
         }
     }
@@ -359,7 +459,14 @@ mod tests {
         }
         assert_eq!(parse_ply(&b).unwrap(), vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
         b.truncate(b.len() - 1);
-        assert_eq!(parse_ply(&b).unwrap_err(), ParseError::Truncated { read: 1, expected: 2, what: "vertices" });
+        assert_eq!(
+            parse_ply(&b).unwrap_err(),
+            ParseError::Truncated {
+                read: 1,
+                expected: 2,
+                what: "vertices"
+            }
+        );
     }
 
     #[test]
@@ -370,13 +477,22 @@ mod tests {
         let e = parse_ply(&b[..header + 2 * 12 + 5]).unwrap_err();
         assert_eq!(e.to_string(), "truncated after 2 of 5 vertices");
         let no_z = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n";
-        assert_eq!(parse_ply(no_z.as_bytes()).unwrap_err().to_string(), "no x/y/z property in element vertex");
+        assert_eq!(
+            parse_ply(no_z.as_bytes()).unwrap_err().to_string(),
+            "no x/y/z property in element vertex"
+        );
         let no_end = "ply\nformat ascii 1.0\nelement vertex 1\n";
         assert!(matches!(parse_ply(no_end.as_bytes()), Err(ParseError::Header(_))));
         let bad_num = format!("ply\nformat ascii 1.0\nelement vertex 1\n{XYZ3}end_header\n1 two 3\n");
-        assert_eq!(parse_ply(bad_num.as_bytes()).unwrap_err().to_string(), "line 8: not a number: \"two\"");
+        assert_eq!(
+            parse_ply(bad_num.as_bytes()).unwrap_err().to_string(),
+            "line 8: not a number: \"two\""
+        );
         let short = format!("ply\nformat ascii 1.0\nelement vertex 1\n{XYZ3}property float w\nend_header\n1 2 3\n");
-        assert!(matches!(parse_ply(short.as_bytes()), Err(ParseError::Line { line: 9, .. })));
+        assert!(matches!(
+            parse_ply(short.as_bytes()),
+            Err(ParseError::Line { line: 9, .. })
+        ));
         let bad_type = "ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n";
         assert!(parse_ply(bad_type.as_bytes()).unwrap_err().to_string().contains("quad"));
         assert!(parse_ply(b"\x00\x01garbage").is_err());

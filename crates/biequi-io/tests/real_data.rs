@@ -30,7 +30,10 @@ fn check(rel: &str, n: usize, min_extent: f64, max_extent: f64) {
     let Some(d) = data_dir() else { return };
     let p = biequi_io::read_point_cloud(d.join(rel)).unwrap();
     assert_eq!(p.len(), n, "{rel}");
-    assert!(p.iter().flatten().all(|v| v.is_finite()), "{rel}: non-finite coordinate");
+    assert!(
+        p.iter().flatten().all(|v| v.is_finite()),
+        "{rel}: non-finite coordinate"
+    );
     let e = extent(&p);
     let m = e.iter().copied().fold(0.0, f64::max);
     assert!((min_extent..max_extent).contains(&m), "{rel}: extent {e:?}");
@@ -38,7 +41,12 @@ fn check(rel: &str, n: usize, min_extent: f64, max_extent: f64) {
 
 #[test]
 fn threedmatch_binary_le_ply() {
-    check("3dmatch/fragments/7-scenes-redkitchen/cloud_bin_0.ply", 18977, 1.0, 10.0);
+    check(
+        "3dmatch/fragments/7-scenes-redkitchen/cloud_bin_0.ply",
+        18977,
+        1.0,
+        10.0,
+    );
 }
 
 #[test]

@@ -25,14 +25,20 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyType};
 
 #[cfg(biequi_embedded_weights)]
-const EMBEDDED: Option<(&str, &[u8])> =
-    Some((env!("BIEQUI_EMBEDDED_WEIGHTS_NAME"), include_bytes!(env!("BIEQUI_EMBEDDED_WEIGHTS_PATH"))));
+const EMBEDDED: Option<(&str, &[u8])> = Some((
+    env!("BIEQUI_EMBEDDED_WEIGHTS_NAME"),
+    include_bytes!(env!("BIEQUI_EMBEDDED_WEIGHTS_PATH")),
+));
 #[cfg(not(biequi_embedded_weights))]
 const EMBEDDED: Option<(&str, &[u8])> = None;
 
 /// An exception class of `biequi.errors` (falls back to `ValueError` if that module is missing).
 fn raise(py: Python<'_>, class: &str, msg: String) -> PyErr {
-    match py.import("biequi.errors").and_then(|m| m.getattr(class)).and_then(|c| Ok(c.cast_into::<PyType>()?)) {
+    match py
+        .import("biequi.errors")
+        .and_then(|m| m.getattr(class))
+        .and_then(|c| Ok(c.cast_into::<PyType>()?))
+    {
         Ok(cls) => PyErr::from_type(cls, msg),
         Err(_) => PyValueError::new_err(msg),
     }
@@ -59,7 +65,9 @@ fn core_error(py: Python<'_>, e: CoreError) -> PyErr {
 fn io_error(py: Python<'_>, e: biequi_io::IoError) -> PyErr {
     let msg = e.to_string();
     match e {
-        biequi_io::IoError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => PyFileNotFoundError::new_err(msg),
+        biequi_io::IoError::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
+            PyFileNotFoundError::new_err(msg)
+        }
         biequi_io::IoError::Io { .. } => PyOSError::new_err(msg),
         _ => raise(py, "PointCloudFileError", msg),
     }
@@ -68,8 +76,16 @@ fn io_error(py: Python<'_>, e: biequi_io::IoError) -> PyErr {
 /// Run engine code with the GIL released, turning a panic into `BiequiError`.
 fn detached<T: Send>(py: Python<'_>, f: impl FnOnce() -> T + Send) -> PyResult<T> {
     py.detach(|| catch_unwind(AssertUnwindSafe(f))).map_err(|p| {
-        let what = p.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| p.downcast_ref::<String>().cloned()).unwrap_or_default();
-        raise(py, "BiequiError", format!("internal error in the biequi engine (please report): {what}"))
+        let what = p
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        raise(
+            py,
+            "BiequiError",
+            format!("internal error in the biequi engine (please report): {what}"),
+        )
     })
 }
 
@@ -93,11 +109,23 @@ fn input<'py>(py: Python<'py>, obj: &Bound<'py, PyAny>, name: &str) -> PyResult<
     let describe = || -> String {
         match obj.cast::<PyUntypedArray>() {
             Ok(a) => format!("shape {} dtype {}", shape_str(&a.shape()), a.dtype()),
-            Err(_) => format!("an object of type {}", obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()),
+            Err(_) => format!(
+                "an object of type {}",
+                obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
+            ),
         }
     };
-    let bad = || raise(py, "InputError", format!("{name} must be an (N, 3) float32 or float64 array, got {}", describe()));
-    let shape_ok = obj.cast::<PyUntypedArray>().map(|a| a.ndim() == 2 && a.shape()[1] == 3).unwrap_or(false);
+    let bad = || {
+        raise(
+            py,
+            "InputError",
+            format!("{name} must be an (N, 3) float32 or float64 array, got {}", describe()),
+        )
+    };
+    let shape_ok = obj
+        .cast::<PyUntypedArray>()
+        .map(|a| a.ndim() == 2 && a.shape()[1] == 3)
+        .unwrap_or(false);
     if !shape_ok {
         return Err(bad());
     }
@@ -107,11 +135,19 @@ fn input<'py>(py: Python<'py>, obj: &Bound<'py, PyAny>, name: &str) -> PyResult<
         if a.is_c_contiguous() && ro.as_slice().is_ok() {
             return Ok(Input::Borrowed(ro));
         }
-        return Ok(Input::Owned(ro.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect()));
+        return Ok(Input::Owned(
+            ro.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect(),
+        ));
     }
     if let Ok(a) = obj.cast::<PyArray2<f32>>() {
         let ro = a.readonly();
-        return Ok(Input::Owned(ro.as_array().rows().into_iter().map(|r| [r[0] as f64, r[1] as f64, r[2] as f64]).collect()));
+        return Ok(Input::Owned(
+            ro.as_array()
+                .rows()
+                .into_iter()
+                .map(|r| [r[0] as f64, r[1] as f64, r[2] as f64])
+                .collect(),
+        ));
     }
     Err(bad())
 }
@@ -173,7 +209,11 @@ impl PyRegistrar {
         acceptance_radius: Option<f64>,
     ) -> PyResult<Self> {
         let positive = |name: &str, v: Option<f64>| match v {
-            Some(x) if !(x > 0.0 && x.is_finite()) => Err(raise(py, "InputError", format!("{name} must be positive and finite, got {x}"))),
+            Some(x) if !(x > 0.0 && x.is_finite()) => Err(raise(
+                py,
+                "InputError",
+                format!("{name} must be positive and finite, got {x}"),
+            )),
             _ => Ok(()),
         };
         positive("voxel_size", voxel_size)?;
@@ -182,7 +222,11 @@ impl PyRegistrar {
             return Err(raise(py, "InputError", "threads must be at least 1, got 0".into()));
         }
         if num_correspondences == Some(0) {
-            return Err(raise(py, "InputError", "num_correspondences must be at least 1, got 0".into()));
+            return Err(raise(
+                py,
+                "InputError",
+                "num_correspondences must be at least 1, got 0".into(),
+            ));
         }
         let (bytes, label): (Cow<'_, [u8]>, String) = match weights {
             None => {
@@ -195,10 +239,16 @@ impl PyRegistrar {
                 if let Ok(b) = w.cast::<PyBytes>() {
                     (Cow::Owned(b.as_bytes().to_vec()), "<bytes>".to_string())
                 } else {
-                    let p: PathBuf = w.extract().map_err(|_| PyValueError::new_err("weights must be a path, bytes or None"))?;
+                    let p: PathBuf = w
+                        .extract()
+                        .map_err(|_| PyValueError::new_err("weights must be a path, bytes or None"))?;
                     let b = std::fs::read(&p).map_err(|e| {
                         let msg = format!("{}: {e}", p.display());
-                        if e.kind() == std::io::ErrorKind::NotFound { PyFileNotFoundError::new_err(msg) } else { PyOSError::new_err(msg) }
+                        if e.kind() == std::io::ErrorKind::NotFound {
+                            PyFileNotFoundError::new_err(msg)
+                        } else {
+                            PyOSError::new_err(msg)
+                        }
                     })?;
                     (Cow::Owned(b), p.display().to_string())
                 }
@@ -214,24 +264,46 @@ impl PyRegistrar {
         opts.sinkhorn_iterations = sinkhorn_iterations;
         opts.acceptance_radius = acceptance_radius;
         let threads = threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-        Ok(Self { inner, opts, threads, weights: label, pool: Mutex::new(None) })
+        Ok(Self {
+            inner,
+            opts,
+            threads,
+            weights: label,
+            pool: Mutex::new(None),
+        })
     }
 
     /// Register `source` onto `reference`; returns a dict (the facade wraps it).
-    fn register<'py>(&self, py: Python<'py>, reference: &Bound<'py, PyAny>, source: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyDict>> {
+    fn register<'py>(
+        &self,
+        py: Python<'py>,
+        reference: &Bound<'py, PyAny>,
+        source: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let x = input(py, reference, "reference")?;
         let y = input(py, source, "source")?;
         let pool = self.pool(py)?;
         let (xr, yr) = (x.points(), y.points());
-        let r = detached(py, || pool.install(|| self.inner.register_with(xr, yr, &self.opts)))?.map_err(|e| core_error(py, e))?;
+        let r = detached(py, || pool.install(|| self.inner.register_with(xr, yr, &self.opts)))?
+            .map_err(|e| core_error(py, e))?;
         let k = r.correspondences.len();
-        let idx: Vec<i64> = r.correspondences.iter().flat_map(|c| [c.ref_index as i64, c.src_index as i64]).collect();
+        let idx: Vec<i64> = r
+            .correspondences
+            .iter()
+            .flat_map(|c| [c.ref_index as i64, c.src_index as i64])
+            .collect();
         let scores: Vec<f32> = r.correspondences.iter().map(|c| c.score).collect();
         let inliers: Vec<bool> = r.correspondences.iter().map(|c| c.inlier).collect();
         let t: Vec<f64> = r.t_ref_src.iter().flatten().copied().collect();
         let d = PyDict::new(py);
-        d.set_item("transform", Array2::from_shape_vec((4, 4), t).expect("4×4").into_pyarray(py))?;
-        d.set_item("correspondences", Array2::from_shape_vec((k, 2), idx).expect("K×2").into_pyarray(py))?;
+        d.set_item(
+            "transform",
+            Array2::from_shape_vec((4, 4), t).expect("4×4").into_pyarray(py),
+        )?;
+        d.set_item(
+            "correspondences",
+            Array2::from_shape_vec((k, 2), idx).expect("K×2").into_pyarray(py),
+        )?;
         d.set_item("scores", PyArray1::from_vec(py, scores))?;
         d.set_item("inliers", PyArray1::from_vec(py, inliers))?;
         d.set_item("inlier_count", r.inlier_count)?;
@@ -287,7 +359,9 @@ impl PyRegistrar {
 fn read_point_cloud<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyArray2<f64>>> {
     let pts = detached(py, || biequi_io::read_point_cloud(&path))?.map_err(|e| io_error(py, e))?;
     let n = pts.len();
-    Ok(Array2::from_shape_vec((n, 3), pts.into_flattened()).expect("N×3").into_pyarray(py))
+    Ok(Array2::from_shape_vec((n, 3), pts.into_flattened())
+        .expect("N×3")
+        .into_pyarray(py))
 }
 
 /// The name of the embedded weight file, or None.

@@ -50,7 +50,10 @@ fn main() {
     let mut real_clouds = Vec::new();
     if frag_dir.is_dir() {
         for k in [0, 6, 21, 34] {
-            real_clouds.push((k, read_ply(&frag_dir.join(format!("cloud_bin_{k}.ply"))).expect("real fragment")));
+            real_clouds.push((
+                k,
+                read_ply(&frag_dir.join(format!("cloud_bin_{k}.ply"))).expect("real fragment"),
+            ));
         }
         let st: Vec<CloudStats> = real_clouds.iter().map(|(_, c)| cloud_stats(c)).collect();
         summary("real 3DMatch (redkitchen)", &st);
@@ -62,7 +65,11 @@ fn main() {
     let assets = std::env::var_os("BIEQUI_ASSETS")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/assets"));
-    let lib = if assets.join("catalog.tsv").is_file() { Some(biequi_synth::assets::AssetLibrary::load(&assets).expect("mesh library")) } else { None };
+    let lib = if assets.join("catalog.tsv").is_file() {
+        Some(biequi_synth::assets::AssetLibrary::load(&assets).expect("mesh library"))
+    } else {
+        None
+    };
     let mut variants: Vec<(&str, f64, bool)> = vec![("primitives", 0.0, false)];
     if lib.is_some() {
         variants.push(("procedural + meshes", 0.0, true));
@@ -72,12 +79,19 @@ fn main() {
     }
     let mut counts = Vec::new();
     for (label, room_share, meshes) in variants {
-        let cfg = SynthConfig { mesh_room_share: room_share, ..Default::default() };
+        let cfg = SynthConfig {
+            mesh_room_share: room_share,
+            ..Default::default()
+        };
         let mut raw = Vec::new();
         let mut thin = Vec::new();
         let mut pairs = (0usize, 0usize);
         for s in 0..n_scenes {
-            let d = biequi_synth::dataset::generate_scene_data_with(&cfg, TEST_SEEDS.start + s, if meshes { lib.as_ref() } else { None });
+            let d = biequi_synth::dataset::generate_scene_data_with(
+                &cfg,
+                TEST_SEEDS.start + s,
+                if meshes { lib.as_ref() } else { None },
+            );
             pairs.0 += d.pairs.iter().filter(|p| p.overlap > cfg.lo_overlap).count();
             pairs.1 += d.pairs.iter().filter(|p| p.overlap <= cfg.lo_overlap).count();
             for f in &d.fragments {
@@ -91,7 +105,10 @@ fn main() {
         counts.push((label, pairs));
     }
     for (label, pairs) in counts {
-        println!("{label}: {} 3DMatch + {} 3DLoMatch pairs in {n_scenes} scenes", pairs.0, pairs.1);
+        println!(
+            "{label}: {} 3DMatch + {} 3DLoMatch pairs in {n_scenes} scenes",
+            pairs.0, pairs.1
+        );
     }
     // Which frame are the real gt.info points in? Compare its first row (Σz, −Σy over N) with the centroid
     // of the source's overlapping points in the source frame and in the reference frame.
@@ -102,14 +119,19 @@ fn main() {
         let il: Vec<&str> = info.lines().collect();
         for rec in 0..ll.len() / 5 {
             let h: Vec<usize> = ll[rec * 5].split_whitespace().map(|x| x.parse().unwrap()).collect();
-            let vals: Vec<f64> = ll[rec * 5 + 1..rec * 5 + 5].iter().flat_map(|l| l.split_whitespace().map(|x| x.parse::<f64>().unwrap())).collect();
+            let vals: Vec<f64> = ll[rec * 5 + 1..rec * 5 + 5]
+                .iter()
+                .flat_map(|l| l.split_whitespace().map(|x| x.parse::<f64>().unwrap()))
+                .collect();
             let t = Matrix4::from_row_slice(&vals);
             let row0: Vec<f64> = il[rec * 7 + 1].split_whitespace().map(|x| x.parse().unwrap()).collect();
             let row1: Vec<f64> = il[rec * 7 + 2].split_whitespace().map(|x| x.parse().unwrap()).collect();
             let nn = row0[0];
             let (sx, sy, sz) = (row1[5] / nn, -row0[5] / nn, row0[4] / nn);
             let get = |k: usize| real_clouds.iter().find(|(kk, _)| *kk == k).map(|(_, c)| c.clone());
-            let (Some(ri), Some(sj)) = (get(h[0]), get(h[1])) else { continue };
+            let (Some(ri), Some(sj)) = (get(h[0]), get(h[1])) else {
+                continue;
+            };
             let grid = biequi_synth::grid::PointGrid::new(&ri, 0.0375);
             let (mut cj, mut ci, mut m) = (nalgebra::Vector3::zeros(), nalgebra::Vector3::zeros(), 0.0);
             for p in &sj {

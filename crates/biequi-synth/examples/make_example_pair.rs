@@ -22,11 +22,26 @@ fn main() {
         .iter()
         .filter(|p| (0.4..=0.7).contains(&p.overlap))
         .min_by(|a, b| {
-            let key = |p: &biequi_synth::PairRecord| ((p.j - p.i <= 1) as u8, ((p.overlap - 0.55).abs() * 1e6) as i64, p.i, p.j);
+            let key = |p: &biequi_synth::PairRecord| {
+                (
+                    (p.j - p.i <= 1) as u8,
+                    ((p.overlap - 0.55).abs() * 1e6) as i64,
+                    p.i,
+                    p.j,
+                )
+            };
             key(a).cmp(&key(b))
         })
         .expect("no pair with 40-70 % overlap in the scene");
-    let thin = |k: usize, voxel: f64| voxel_thin(data.fragments[k].points.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]), voxel);
+    let thin = |k: usize, voxel: f64| {
+        voxel_thin(
+            data.fragments[k]
+                .points
+                .iter()
+                .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]),
+            voxel,
+        )
+    };
     // The finest voxel (in 5 mm steps from 2.5 cm) that leaves both clouds at most 25 000 points.
     let mut mm = 25;
     let (voxel, r, s) = loop {

@@ -63,22 +63,37 @@ fn main() {
     let k: usize = a.get(2).map_or(0, |s| s.parse().unwrap());
     let nfrag: usize = a.get(4).map_or(k + 2, |s| s.parse().unwrap());
     let prefix = a.get(3).cloned().unwrap_or_else(|| "/tmp/preview".into());
-    let mut cfg = SynthConfig { fragments_per_scene: nfrag.max(k + 2), ..Default::default() };
+    let mut cfg = SynthConfig {
+        fragments_per_scene: nfrag.max(k + 2),
+        ..Default::default()
+    };
     // BIEQUI_ROOM_SHARE=1 makes the scene a whole furnished room of the library.
     if let Some(v) = std::env::var_os("BIEQUI_ROOM_SHARE") {
         cfg.mesh_room_share = v.to_str().unwrap().parse().unwrap();
     }
     // BIEQUI_ASSETS=DIR mixes in catalogue meshes.
-    let lib = std::env::var_os("BIEQUI_ASSETS").map(|d| biequi_synth::assets::AssetLibrary::load(std::path::Path::new(&d)).expect("mesh library"));
+    let lib = std::env::var_os("BIEQUI_ASSETS")
+        .map(|d| biequi_synth::assets::AssetLibrary::load(std::path::Path::new(&d)).expect("mesh library"));
     let data = biequi_synth::dataset::generate_scene_data_with(&cfg, seed, lib.as_ref());
-    println!("{}: {} catalogue meshes in the scene", data.source, data.meshes_used.len());
+    println!(
+        "{}: {} catalogue meshes in the scene",
+        data.source,
+        data.meshes_used.len()
+    );
     let frag = &data.fragments[k];
-    println!("scene {} fragment {k}: {} points, {} pairs in the scene", data.name, frag.points.len(), data.pairs.len());
+    println!(
+        "scene {} fragment {k}: {} points, {} pairs in the scene",
+        data.name,
+        frag.points.len(),
+        data.pairs.len()
+    );
     // Virtual camera: 1.2 m behind and 0.6 m above the first camera, looking at the fragment's centroid.
     let (w, h) = (800usize, 600usize);
     let f = 420.0;
     let n = frag.points.len().max(1) as f64;
-    let c = frag.points.iter().fold(Vector3::zeros(), |a, p| a + Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)) / n;
+    let c = frag.points.iter().fold(Vector3::zeros(), |a, p| {
+        a + Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+    }) / n;
     let eye = Vector3::new(0.3, -0.5, -0.8);
     let fwd = (c - eye).normalize();
     let x = fwd.cross(&Vector3::new(0.0, -1.0, 0.0)).normalize();

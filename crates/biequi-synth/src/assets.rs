@@ -60,9 +60,18 @@ impl AssetLibrary {
         let mut lines = text.lines();
         let header: Vec<&str> = lines.next().unwrap_or("").split('\t').collect();
         let col = |name: &str| {
-            header.iter().position(|h| *h == name).ok_or_else(|| SynthError::Config(format!("{}: no column {name}", cat_path.display())))
+            header
+                .iter()
+                .position(|h| *h == name)
+                .ok_or_else(|| SynthError::Config(format!("{}: no column {name}", cat_path.display())))
         };
-        let (c_path, c_cat, c_what, c_lic, c_att) = (col("path")?, col("category")?, col("what")?, col("licence")?, col("attribution")?);
+        let (c_path, c_cat, c_what, c_lic, c_att) = (
+            col("path")?,
+            col("category")?,
+            col("what")?,
+            col("licence")?,
+            col("attribution")?,
+        );
         let mut meshes = Vec::new();
         for line in lines {
             let f: Vec<&str> = line.split('\t').collect();
@@ -79,7 +88,10 @@ impl AssetLibrary {
             if faces.is_empty() || (role == MeshRole::Prop && faces.len() > 20_000) {
                 continue;
             }
-            let v: Vec<V3> = verts.iter().map(|p| V3::new(p[0] as f64, p[1] as f64, p[2] as f64)).collect();
+            let v: Vec<V3> = verts
+                .iter()
+                .map(|p| V3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+                .collect();
             let (mut lo, mut hi) = (V3::repeat(f64::INFINITY), V3::repeat(f64::NEG_INFINITY));
             for p in &v {
                 lo = lo.inf(p);
@@ -95,8 +107,15 @@ impl AssetLibrary {
                 continue;
             }
             // Re-centre pieces exactly (x, y about the box centre, z from the lowest point); rooms stay put.
-            let c = if role == MeshRole::Room { V3::zeros() } else { V3::new((lo.x + hi.x) * 0.5, (lo.y + hi.y) * 0.5, lo.z) };
-            let triangles = faces.iter().map(|t| [v[t[0] as usize] - c, v[t[1] as usize] - c, v[t[2] as usize] - c]).collect();
+            let c = if role == MeshRole::Room {
+                V3::zeros()
+            } else {
+                V3::new((lo.x + hi.x) * 0.5, (lo.y + hi.y) * 0.5, lo.z)
+            };
+            let triangles = faces
+                .iter()
+                .map(|t| [v[t[0] as usize] - c, v[t[1] as usize] - c, v[t[2] as usize] - c])
+                .collect();
             meshes.push(MeshAsset {
                 path: f[c_path].to_string(),
                 role,
@@ -112,11 +131,17 @@ impl AssetLibrary {
 
     /// Indices of the meshes with the given role.
     pub fn with_role(&self, role: MeshRole) -> Vec<usize> {
-        (0..self.meshes.len()).filter(|&i| self.meshes[i].role == role).collect()
+        (0..self.meshes.len())
+            .filter(|&i| self.meshes[i].role == role)
+            .collect()
     }
 
     pub fn credit(&self, i: usize) -> AssetCredit {
         let m = &self.meshes[i];
-        AssetCredit { path: m.path.clone(), licence: m.licence.clone(), attribution: m.attribution.clone() }
+        AssetCredit {
+            path: m.path.clone(),
+            licence: m.licence.clone(),
+            attribution: m.attribution.clone(),
+        }
     }
 }

@@ -25,7 +25,11 @@ impl Bvh {
     pub fn build(prims: Vec<Primitive>) -> Self {
         let boxes: Vec<Aabb> = prims.iter().map(|p| p.aabb()).collect();
         let mut order: Vec<u32> = (0..prims.len() as u32).collect();
-        let mut nodes = vec![Node { bounds: Aabb::empty(), first: 0, count: 0 }];
+        let mut nodes = vec![Node {
+            bounds: Aabb::empty(),
+            first: 0,
+            count: 0,
+        }];
         if !prims.is_empty() {
             build_rec(&boxes, &mut order, &mut nodes, 0, 0, prims.len());
         }
@@ -118,7 +122,13 @@ fn build_rec(boxes: &[Aabb], order: &mut [u32], nodes: &mut Vec<Node>, node: usi
         return;
     }
     let ext = cb.max - cb.min;
-    let axis = if ext.x >= ext.y && ext.x >= ext.z { 0 } else if ext.y >= ext.z { 1 } else { 2 };
+    let axis = if ext.x >= ext.y && ext.x >= ext.z {
+        0
+    } else if ext.y >= ext.z {
+        1
+    } else {
+        2
+    };
     let mid = (lo + hi) / 2;
     // Deterministic: ties broken by primitive index.
     order[lo..hi].sort_unstable_by(|&a, &b| {
@@ -127,8 +137,16 @@ fn build_rec(boxes: &[Aabb], order: &mut [u32], nodes: &mut Vec<Node>, node: usi
         ca.partial_cmp(&cb).unwrap().then(a.cmp(&b))
     });
     let left = nodes.len();
-    nodes.push(Node { bounds: Aabb::empty(), first: 0, count: 0 });
-    nodes.push(Node { bounds: Aabb::empty(), first: 0, count: 0 });
+    nodes.push(Node {
+        bounds: Aabb::empty(),
+        first: 0,
+        count: 0,
+    });
+    nodes.push(Node {
+        bounds: Aabb::empty(),
+        first: 0,
+        count: 0,
+    });
     nodes[node].first = left as u32;
     nodes[node].count = 0;
     build_rec(boxes, order, nodes, left, lo, mid);
@@ -147,8 +165,16 @@ mod tests {
         for k in 0..300 {
             let c = V3::new(r.range(-5.0, 5.0), r.range(-5.0, 5.0), r.range(0.0, 3.0));
             prims.push(match k % 4 {
-                3 => Primitive::triangle(c, c + V3::new(r.range(-0.5, 0.5), r.range(-0.5, 0.5), r.range(-0.5, 0.5)), c + V3::new(r.range(-0.5, 0.5), r.range(-0.5, 0.5), r.range(-0.5, 0.5))),
-                0 => Primitive::obox(c, V3::new(r.range(0.02, 0.5), r.range(0.02, 0.5), r.range(0.02, 0.5)), r.range(0.0, 3.0)),
+                3 => Primitive::triangle(
+                    c,
+                    c + V3::new(r.range(-0.5, 0.5), r.range(-0.5, 0.5), r.range(-0.5, 0.5)),
+                    c + V3::new(r.range(-0.5, 0.5), r.range(-0.5, 0.5), r.range(-0.5, 0.5)),
+                ),
+                0 => Primitive::obox(
+                    c,
+                    V3::new(r.range(0.02, 0.5), r.range(0.02, 0.5), r.range(0.02, 0.5)),
+                    r.range(0.0, 3.0),
+                ),
                 1 => Primitive::cylinder(c, r.range(0.02, 0.4), r.range(0.05, 1.0)),
                 _ => Primitive::sphere(c, r.range(0.02, 0.3)),
             });

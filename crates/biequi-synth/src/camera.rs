@@ -207,9 +207,15 @@ impl FusedNoise {
 fn phi(x: f64) -> f64 {
     let z = x.abs() / std::f64::consts::SQRT_2;
     let t = 1.0 / (1.0 + 0.5 * z);
-    let erfc = t * (-z * z - 1.26551223
-        + t * (1.00002368 + t * (0.37409196 + t * (0.09678418 + t * (-0.18628806 + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (-0.82215223 + t * 0.17087277)))))))))
-        .exp();
+    let erfc = t
+        * (-z * z - 1.26551223
+            + t * (1.00002368
+                + t * (0.37409196
+                    + t * (0.09678418
+                        + t * (-0.18628806
+                            + t * (0.27886807
+                                + t * (-1.13520398 + t * (1.48851587 + t * (-0.82215223 + t * 0.17087277)))))))))
+            .exp();
     if x >= 0.0 {
         1.0 - 0.5 * erfc
     } else {
@@ -340,9 +346,16 @@ mod tests {
         let bvh = Bvh::build(vec![wall]);
         // Camera z (forward) = world +y; camera x = world +x; camera y (down) = world −z.
         let r = Rotation3::from_matrix_unchecked(nalgebra::Matrix3::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0));
-        let pose = Isometry3::from_parts(Translation3::new(0.0, 0.0, 0.0), UnitQuaternion::from_rotation_matrix(&r));
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 0.0),
+            UnitQuaternion::from_rotation_matrix(&r),
+        );
         let mut rng = SplitMix64::new(1);
-        let cam = CameraConfig { disparity_subpixel: 0.0, base_dropout: 0.0, ..Default::default() };
+        let cam = CameraConfig {
+            disparity_subpixel: 0.0,
+            base_dropout: 0.0,
+            ..Default::default()
+        };
         let mut zs = Vec::new();
         render_frame(&bvh, &cam, &pose, 0, None, &mut rng, |p| zs.push(p.z));
         assert!(zs.len() > 70_000, "{}", zs.len());

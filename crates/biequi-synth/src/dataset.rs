@@ -1,9 +1,9 @@
 //! Fragments, pairs and the 3DMatch-layout writer.
 
+use crate::assets::AssetLibrary;
 use crate::camera::render_frame;
 use crate::grid::{cell_key, CellMap, PointGrid};
 use crate::rng::{child_seed, SplitMix64};
-use crate::assets::AssetLibrary;
 use crate::scene::{generate_scene_with, MeshMix};
 use crate::{ply, SynthConfig, SynthError};
 use nalgebra::{Isometry3, Matrix3, Matrix4, Matrix6, Point3};
@@ -59,7 +59,11 @@ pub fn voxel_thin(points: impl IntoIterator<Item = [f64; 3]>, voxel: f64) -> Vec
     let mut index: CellMap<u32> = CellMap::default();
     let mut acc: Vec<([f64; 3], u32)> = Vec::new();
     for p in points {
-        let key = cell_key((p[0] * inv).floor() as i64, (p[1] * inv).floor() as i64, (p[2] * inv).floor() as i64);
+        let key = cell_key(
+            (p[0] * inv).floor() as i64,
+            (p[1] * inv).floor() as i64,
+            (p[2] * inv).floor() as i64,
+        );
         let k = *index.entry(key).or_insert_with(|| {
             acc.push(([0.0; 3], 0));
             (acc.len() - 1) as u32
@@ -70,20 +74,31 @@ pub fn voxel_thin(points: impl IntoIterator<Item = [f64; 3]>, voxel: f64) -> Vec
         a.0[2] += p[2];
         a.1 += 1;
     }
-    acc.into_iter().map(|(s, n)| {
-        let n = n as f64;
-        [(s[0] / n) as f32, (s[1] / n) as f32, (s[2] / n) as f32]
-    }).collect()
+    acc.into_iter()
+        .map(|(s, n)| {
+            let n = n as f64;
+            [(s[0] / n) as f32, (s[1] / n) as f32, (s[2] / n) as f32]
+        })
+        .collect()
 }
 
 /// Fuses the frames `poses` (`T_world_cam`) into one fragment in the first frame's camera coordinates.
-pub fn render_fragment(scene: &crate::scene::Scene, poses: &[Isometry3<f64>], cfg: &SynthConfig, seed: u64) -> Fragment {
+pub fn render_fragment(
+    scene: &crate::scene::Scene,
+    poses: &[Isometry3<f64>],
+    cfg: &SynthConfig,
+    seed: u64,
+) -> Fragment {
     let mut rng = SplitMix64::new(seed);
     let frag_from_world = poses[0].inverse();
     let mut pts: Vec<[f64; 3]> = Vec::new();
     let stride = cfg.frame_stride.max(1);
     let ps = cfg.camera.pixel_stride.max(1);
-    let k = if cfg.camera.fusion_average == 0 { stride as u32 * ps * ps } else { cfg.camera.fusion_average };
+    let k = if cfg.camera.fusion_average == 0 {
+        stride as u32 * ps * ps
+    } else {
+        cfg.camera.fusion_average
+    };
     let fusion = crate::camera::FusedNoise::new(&cfg.camera, k);
     // Tracking error of the fusion: a random walk in the pose used to fuse each frame (the first frame is
     // exact, so the ground truth between fragments stays exact).
@@ -91,16 +106,28 @@ pub fn render_fragment(scene: &crate::scene::Scene, poses: &[Isometry3<f64>], cf
     for (phase, f) in (0..poses.len()).step_by(stride).enumerate() {
         if phase > 0 && (cfg.fusion_drift_m > 0.0 || cfg.fusion_drift_deg > 0.0) {
             let dt = nalgebra::Vector3::new(rng.normal(), rng.normal(), rng.normal()) * cfg.fusion_drift_m;
-            let dr = nalgebra::Vector3::new(rng.normal(), rng.normal(), rng.normal()) * cfg.fusion_drift_deg.to_radians();
+            let dr =
+                nalgebra::Vector3::new(rng.normal(), rng.normal(), rng.normal()) * cfg.fusion_drift_deg.to_radians();
             drift = Isometry3::new(dt, dr) * drift;
         }
         let t = frag_from_world * poses[f] * drift;
-        render_frame(&scene.bvh, &cfg.camera, &poses[f], phase, fusion.as_ref(), &mut rng, |p| {
-            let q = t * Point3::from(p);
-            pts.push([q.x, q.y, q.z]);
-        });
+        render_frame(
+            &scene.bvh,
+            &cfg.camera,
+            &poses[f],
+            phase,
+            fusion.as_ref(),
+            &mut rng,
+            |p| {
+                let q = t * Point3::from(p);
+                pts.push([q.x, q.y, q.z]);
+            },
+        );
     }
-    Fragment { points: voxel_thin(pts, cfg.voxel_size), pose: poses[0] }
+    Fragment {
+        points: voxel_thin(pts, cfg.voxel_size),
+        pose: poses[0],
+    }
 }
 
 fn transform_points(t: &Matrix4<f64>, pts: &[[f32; 3]]) -> Vec<[f64; 3]> {
@@ -140,7 +167,12 @@ fn overlap_with(grid: &PointGrid, src: &[[f32; 3]], t: &Matrix4<f64>, radius: f6
 /// correspondences, the quantity the benchmark thresholds. (The frame was checked against the real
 /// `gt.info`: its first-order sums match the centroid of the overlap in the reference frame, not in the
 /// source frame; see `examples/compare_real.rs`.)
-pub fn information_matrix(reference: &[[f32; 3]], src: &[[f32; 3]], t_ref_src: &Matrix4<f64>, radius: f64) -> Matrix6<f64> {
+pub fn information_matrix(
+    reference: &[[f32; 3]],
+    src: &[[f32; 3]],
+    t_ref_src: &Matrix4<f64>,
+    radius: f64,
+) -> Matrix6<f64> {
     let grid = PointGrid::new(reference, radius);
     info_with(&grid, src, t_ref_src, radius)
 }
@@ -177,12 +209,18 @@ pub fn generate_scene_data(cfg: &SynthConfig, seed: u64) -> SceneData {
 /// [`generate_scene_data`] with catalogue meshes mixed in by `cfg.mesh_furniture_share` and
 /// `cfg.mesh_prop_share` when `lib` is given.
 pub fn generate_scene_data_with(cfg: &SynthConfig, seed: u64, lib: Option<&AssetLibrary>) -> SceneData {
-    let mix = lib.map(|lib| MeshMix { lib, furniture_share: cfg.mesh_furniture_share, prop_share: cfg.mesh_prop_share });
+    let mix = lib.map(|lib| MeshMix {
+        lib,
+        furniture_share: cfg.mesh_furniture_share,
+        prop_share: cfg.mesh_prop_share,
+    });
     // With a library, a share of the scenes are whole furnished rooms (decided by a stream of their own).
     let rooms = lib.map_or(Vec::new(), |l| l.with_role(crate::assets::MeshRole::Room));
     let mut pick = SplitMix64::new(child_seed(seed, 7));
     let scene = match lib {
-        Some(l) if !rooms.is_empty() && pick.chance(cfg.mesh_room_share) => crate::scene::room_scene(seed, l, *pick.pick(&rooms)),
+        Some(l) if !rooms.is_empty() && pick.chance(cfg.mesh_room_share) => {
+            crate::scene::room_scene(seed, l, *pick.pick(&rooms))
+        }
         _ => generate_scene_with(seed, mix),
     };
     let source = match (&scene.free_grid, lib) {
@@ -197,10 +235,24 @@ pub fn generate_scene_data_with(cfg: &SynthConfig, seed: u64, lib: Option<&Asset
     let poses = crate::trajectory::camera_path(&scene, n_frag * period, &cfg.trajectory, &mut rng);
     let fragments: Vec<Fragment> = (0..n_frag)
         .into_par_iter()
-        .map(|k| render_fragment(&scene, &poses[k * period..k * period + fpf], cfg, child_seed(seed, 1000 + k as u64)))
+        .map(|k| {
+            render_fragment(
+                &scene,
+                &poses[k * period..k * period + fpf],
+                cfg,
+                child_seed(seed, 1000 + k as u64),
+            )
+        })
         .collect();
     let pairs = find_pairs(&fragments, cfg);
-    SceneData { name: scene_name(seed), seed, fragments, pairs, meshes_used: scene.meshes_used, source }
+    SceneData {
+        name: scene_name(seed),
+        seed,
+        fragments,
+        pairs,
+        meshes_used: scene.meshes_used,
+        source,
+    }
 }
 
 /// All pairs i < j whose overlap reaches `min_overlap`. Pairs whose overlap estimated on every 16th source
@@ -228,7 +280,13 @@ pub fn find_pairs(fragments: &[Fragment], cfg: &SynthConfig) -> Vec<PairRecord> 
                 return None;
             }
             let info = info_from(&q, &corr);
-            Some(PairRecord { i, j, overlap: ov, t_ref_src: t, info })
+            Some(PairRecord {
+                i,
+                j,
+                overlap: ov,
+                t_ref_src: t,
+                info,
+            })
         })
         .collect()
 }

@@ -22,7 +22,10 @@ pub struct Aabb {
 
 impl Aabb {
     pub fn empty() -> Self {
-        Self { min: V3::repeat(f64::INFINITY), max: V3::repeat(f64::NEG_INFINITY) }
+        Self {
+            min: V3::repeat(f64::INFINITY),
+            max: V3::repeat(f64::NEG_INFINITY),
+        }
     }
     pub fn grow(&mut self, b: &Aabb) {
         self.min = self.min.inf(&b.min);
@@ -59,12 +62,27 @@ impl Aabb {
 #[derive(Clone, Debug, PartialEq)]
 pub enum Shape {
     /// Box with centre, rotation (columns = local axes in world) and half extents.
-    Box { centre: V3, rot: Matrix3<f64>, half: V3 },
+    Box {
+        centre: V3,
+        rot: Matrix3<f64>,
+        half: V3,
+    },
     /// Cylinder with a vertical axis: base centre (x, y, z0), radius and height.
-    Cylinder { base: V3, radius: f64, height: f64 },
-    Sphere { centre: V3, radius: f64 },
+    Cylinder {
+        base: V3,
+        radius: f64,
+        height: f64,
+    },
+    Sphere {
+        centre: V3,
+        radius: f64,
+    },
     /// Triangle with vertex `a` and edges `e1 = b − a`, `e2 = c − a` (two-sided).
-    Triangle { a: V3, e1: V3, e2: V3 },
+    Triangle {
+        a: V3,
+        e1: V3,
+        e2: V3,
+    },
 }
 
 /// A primitive: shape plus the probability that the sensor gets no return from it (dark or shiny material).
@@ -96,16 +114,36 @@ impl Primitive {
     }
     /// Box rotated by `yaw_angle` about z.
     pub fn obox(centre: V3, half: V3, yaw_angle: f64) -> Self {
-        Primitive { shape: Shape::Box { centre, rot: yaw(yaw_angle), half }, dropout: 0.0 }
+        Primitive {
+            shape: Shape::Box {
+                centre,
+                rot: yaw(yaw_angle),
+                half,
+            },
+            dropout: 0.0,
+        }
     }
     pub fn cylinder(base: V3, radius: f64, height: f64) -> Self {
-        Primitive { shape: Shape::Cylinder { base, radius, height }, dropout: 0.0 }
+        Primitive {
+            shape: Shape::Cylinder { base, radius, height },
+            dropout: 0.0,
+        }
     }
     pub fn sphere(centre: V3, radius: f64) -> Self {
-        Primitive { shape: Shape::Sphere { centre, radius }, dropout: 0.0 }
+        Primitive {
+            shape: Shape::Sphere { centre, radius },
+            dropout: 0.0,
+        }
     }
     pub fn triangle(a: V3, b: V3, c: V3) -> Self {
-        Primitive { shape: Shape::Triangle { a, e1: b - a, e2: c - a }, dropout: 0.0 }
+        Primitive {
+            shape: Shape::Triangle {
+                a,
+                e1: b - a,
+                e2: c - a,
+            },
+            dropout: 0.0,
+        }
     }
     pub fn with_dropout(mut self, p: f32) -> Self {
         self.dropout = p;
@@ -116,18 +154,25 @@ impl Primitive {
         match &self.shape {
             Shape::Box { centre, rot, half } => {
                 let ext = rot.abs() * half;
-                Aabb { min: centre - ext, max: centre + ext }
+                Aabb {
+                    min: centre - ext,
+                    max: centre + ext,
+                }
             }
             Shape::Cylinder { base, radius, height } => Aabb {
                 min: V3::new(base.x - radius, base.y - radius, base.z),
                 max: V3::new(base.x + radius, base.y + radius, base.z + height),
             },
-            Shape::Sphere { centre, radius } => {
-                Aabb { min: centre - V3::repeat(*radius), max: centre + V3::repeat(*radius) }
-            }
+            Shape::Sphere { centre, radius } => Aabb {
+                min: centre - V3::repeat(*radius),
+                max: centre + V3::repeat(*radius),
+            },
             Shape::Triangle { a, e1, e2 } => {
                 let (b, c) = (a + e1, a + e2);
-                Aabb { min: a.inf(&b).inf(&c), max: a.sup(&b).sup(&c) }
+                Aabb {
+                    min: a.inf(&b).inf(&c),
+                    max: a.sup(&b).sup(&c),
+                }
             }
         }
     }
@@ -263,7 +308,10 @@ mod tests {
     use super::*;
 
     fn ray(o: [f64; 3], d: [f64; 3]) -> Ray {
-        Ray { o: V3::from(o), d: V3::from(d).normalize() }
+        Ray {
+            o: V3::from(o),
+            d: V3::from(d).normalize(),
+        }
     }
 
     #[test]
@@ -272,9 +320,15 @@ mod tests {
         let (t, n) = b.intersect(&ray([0.0, 0.0, 0.0], [1.0, 0.0, 0.0]), 0.0, 10.0).unwrap();
         assert!((t - 1.0).abs() < 1e-12);
         assert_eq!(n, V3::new(-1.0, 0.0, 0.0));
-        assert!(b.intersect(&ray([0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]), 0.0, 10.0).is_none());
+        assert!(b
+            .intersect(&ray([0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]), 0.0, 10.0)
+            .is_none());
         // A rotated box: 45° about z, unit half extents, centred at x = 3; the nearest corner is at 3 − √2.
-        let r = Primitive::obox(V3::new(3.0, 0.0, 0.0), V3::new(1.0, 1.0, 1.0), std::f64::consts::FRAC_PI_4);
+        let r = Primitive::obox(
+            V3::new(3.0, 0.0, 0.0),
+            V3::new(1.0, 1.0, 1.0),
+            std::f64::consts::FRAC_PI_4,
+        );
         let (t, _) = r.intersect(&ray([0.0, 0.0, 0.0], [1.0, 0.0, 0.0]), 0.0, 10.0).unwrap();
         assert!((t - (3.0 - 2f64.sqrt())).abs() < 1e-9);
         let bb = r.aabb();
@@ -288,7 +342,9 @@ mod tests {
         assert!((t - 1.5).abs() < 1e-12 && (n - V3::new(-1.0, 0.0, 0.0)).norm() < 1e-12);
         let (t, n) = c.intersect(&ray([0.1, 0.0, 3.0], [0.0, 0.0, -1.0]), 0.0, 10.0).unwrap();
         assert!((t - 2.0).abs() < 1e-12 && n == V3::new(0.0, 0.0, 1.0));
-        assert!(c.intersect(&ray([-2.0, 0.0, 1.5], [1.0, 0.0, 0.0]), 0.0, 10.0).is_none());
+        assert!(c
+            .intersect(&ray([-2.0, 0.0, 1.5], [1.0, 0.0, 0.0]), 0.0, 10.0)
+            .is_none());
     }
 
     #[test]

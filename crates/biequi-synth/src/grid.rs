@@ -34,7 +34,11 @@ pub fn cell_key(ix: i64, iy: i64, iz: i64) -> u64 {
 
 #[inline]
 fn cell_of(p: [f64; 3], inv: f64) -> [i64; 3] {
-    [(p[0] * inv).floor() as i64, (p[1] * inv).floor() as i64, (p[2] * inv).floor() as i64]
+    [
+        (p[0] * inv).floor() as i64,
+        (p[1] * inv).floor() as i64,
+        (p[2] * inv).floor() as i64,
+    ]
 }
 
 /// Points bucketed by cells of side `cell`; answers queries of radius ≤ `cell`.
@@ -83,7 +87,13 @@ impl<'a> PointGrid<'a> {
             }
         }
         let order = keyed.into_iter().map(|(_, i)| i).collect();
-        PointGrid { pts, inv, order, ranges, near }
+        PointGrid {
+            pts,
+            inv,
+            order,
+            ranges,
+            near,
+        }
     }
 
     /// Nearest point within `r` (≤ cell) of `q`: its index and squared distance. Ties go to the lower index.
@@ -100,7 +110,9 @@ impl<'a> PointGrid<'a> {
                     if let Some(&(a, b)) = self.ranges.get(&cell_key(c[0] + dx, c[1] + dy, c[2] + dz)) {
                         for &i in &self.order[a as usize..b as usize] {
                             let p = self.pts[i as usize];
-                            let d2 = (p[0] as f64 - q[0]).powi(2) + (p[1] as f64 - q[1]).powi(2) + (p[2] as f64 - q[2]).powi(2);
+                            let d2 = (p[0] as f64 - q[0]).powi(2)
+                                + (p[1] as f64 - q[1]).powi(2)
+                                + (p[2] as f64 - q[2]).powi(2);
                             if d2 <= r2 && best.map_or(true, |(bi, bd)| d2 < bd || (d2 == bd && i < bi)) {
                                 best = Some((i, d2));
                             }
@@ -125,7 +137,9 @@ impl<'a> PointGrid<'a> {
                     if let Some(&(a, b)) = self.ranges.get(&cell_key(c[0] + dx, c[1] + dy, c[2] + dz)) {
                         for &i in &self.order[a as usize..b as usize] {
                             let p = self.pts[i as usize];
-                            let d2 = (p[0] as f64 - q[0]).powi(2) + (p[1] as f64 - q[1]).powi(2) + (p[2] as f64 - q[2]).powi(2);
+                            let d2 = (p[0] as f64 - q[0]).powi(2)
+                                + (p[1] as f64 - q[1]).powi(2)
+                                + (p[2] as f64 - q[2]).powi(2);
                             if d2 <= r2 {
                                 f(i, d2);
                             }
@@ -145,7 +159,11 @@ impl<'a> PointGrid<'a> {
         let r2 = r * r;
         // The query's own cell first: usually it settles the question.
         let own = (0i64, 0i64, 0i64);
-        let neighbours = std::iter::once(own).chain((-1..=1).flat_map(|dx| (-1..=1).flat_map(move |dy| (-1..=1).map(move |dz| (dx, dy, dz)))).filter(|&d| d != own));
+        let neighbours = std::iter::once(own).chain(
+            (-1..=1)
+                .flat_map(|dx| (-1..=1).flat_map(move |dy| (-1..=1).map(move |dz| (dx, dy, dz))))
+                .filter(|&d| d != own),
+        );
         for (dx, dy, dz) in neighbours {
             if let Some(&(a, b)) = self.ranges.get(&cell_key(c[0] + dx, c[1] + dy, c[2] + dz)) {
                 for &i in &self.order[a as usize..b as usize] {
@@ -169,7 +187,15 @@ mod tests {
     #[test]
     fn grid_matches_brute_force() {
         let mut r = SplitMix64::new(5);
-        let pts: Vec<[f32; 3]> = (0..3000).map(|_| [r.range(-1.0, 1.0) as f32, r.range(-1.0, 1.0) as f32, r.range(-0.2, 0.2) as f32]).collect();
+        let pts: Vec<[f32; 3]> = (0..3000)
+            .map(|_| {
+                [
+                    r.range(-1.0, 1.0) as f32,
+                    r.range(-1.0, 1.0) as f32,
+                    r.range(-0.2, 0.2) as f32,
+                ]
+            })
+            .collect();
         let g = PointGrid::new(&pts, 0.05);
         for _ in 0..3000 {
             let q = [r.range(-1.2, 1.2), r.range(-1.2, 1.2), r.range(-0.4, 0.4)];

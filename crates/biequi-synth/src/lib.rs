@@ -87,7 +87,10 @@ pub enum SynthError {
 
 impl SynthError {
     pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
-        SynthError::Io { path: path.to_path_buf(), source }
+        SynthError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 }
 

@@ -39,7 +39,11 @@ fn decode(t: &str, b: &[u8], little: bool) -> f64 {
     macro_rules! num {
         ($ty:ty) => {{
             let a: [u8; std::mem::size_of::<$ty>()] = b.try_into().unwrap();
-            (if little { <$ty>::from_le_bytes(a) } else { <$ty>::from_be_bytes(a) }) as f64
+            (if little {
+                <$ty>::from_le_bytes(a)
+            } else {
+                <$ty>::from_be_bytes(a)
+            }) as f64
         }};
     }
     match t {
@@ -69,7 +73,10 @@ pub fn read_ply_mesh(path: &Path) -> Result<Mesh, SynthError> {
 }
 
 fn read_ply_impl(path: &Path, want_faces: bool) -> Result<Mesh, SynthError> {
-    let bad = |msg: String| SynthError::Ply { path: path.to_path_buf(), msg };
+    let bad = |msg: String| SynthError::Ply {
+        path: path.to_path_buf(),
+        msg,
+    };
     let file = std::fs::File::open(path).map_err(|e| SynthError::io(path, e))?;
     let mut rd = BufReader::new(file);
     let mut line = String::new();
@@ -130,7 +137,12 @@ fn read_ply_impl(path: &Path, want_faces: bool) -> Result<Mesh, SynthError> {
         }
     }
     let n = n_vertex.ok_or_else(|| bad("no vertex element".into()))?;
-    let idx = |c: &str| props.iter().position(|(_, nm)| nm == c).ok_or_else(|| bad(format!("no property {c}")));
+    let idx = |c: &str| {
+        props
+            .iter()
+            .position(|(_, nm)| nm == c)
+            .ok_or_else(|| bad(format!("no property {c}")))
+    };
     let (ix, iy, iz) = (idx("x")?, idx("y")?, idx("z")?);
     let mut out = Vec::with_capacity(n);
     let mut faces: Vec<[u32; 3]> = Vec::new();
@@ -139,7 +151,11 @@ fn read_ply_impl(path: &Path, want_faces: bool) -> Result<Mesh, SynthError> {
             for _ in 0..n {
                 line.clear();
                 rd.read_line(&mut line).map_err(|e| SynthError::io(path, e))?;
-                let v: Vec<f64> = line.split_whitespace().map(|s| s.parse::<f64>()).collect::<Result<_, _>>().map_err(|_| bad("bad number".into()))?;
+                let v: Vec<f64> = line
+                    .split_whitespace()
+                    .map(|s| s.parse::<f64>())
+                    .collect::<Result<_, _>>()
+                    .map_err(|_| bad("bad number".into()))?;
                 if v.len() < props.len() {
                     return Err(bad("short vertex line".into()));
                 }
@@ -155,7 +171,8 @@ fn read_ply_impl(path: &Path, want_faces: bool) -> Result<Mesh, SynthError> {
                 stride += type_size(t).ok_or_else(|| bad(format!("unknown type {t}")))?;
             }
             let mut data = vec![0u8; n * stride];
-            rd.read_exact(&mut data).map_err(|_| bad("truncated vertex data".into()))?;
+            rd.read_exact(&mut data)
+                .map_err(|_| bad("truncated vertex data".into()))?;
             for rec in data.chunks_exact(stride) {
                 let get = |k: usize| {
                     let t = &props[k].0;
@@ -167,7 +184,10 @@ fn read_ply_impl(path: &Path, want_faces: bool) -> Result<Mesh, SynthError> {
                 let (Some(nf), Some((ct, it))) = (n_face, face_list.as_ref()) else {
                     return Err(bad("no face element".into()));
                 };
-                let (cs, is) = (type_size(ct).ok_or_else(|| bad(format!("bad type {ct}")))?, type_size(it).ok_or_else(|| bad(format!("bad type {it}")))?);
+                let (cs, is) = (
+                    type_size(ct).ok_or_else(|| bad(format!("bad type {ct}")))?,
+                    type_size(it).ok_or_else(|| bad(format!("bad type {it}")))?,
+                );
                 let mut rest = Vec::new();
                 rd.read_to_end(&mut rest).map_err(|e| SynthError::io(path, e))?;
                 let mut pos = 0usize;
@@ -212,7 +232,9 @@ mod tests {
     fn round_trip_and_ascii() {
         let dir = std::env::temp_dir().join(format!("biequi-synth-ply-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
-        let pts: Vec<[f32; 3]> = (0..1000).map(|i| [i as f32 * 0.001, -(i as f32) * 1e-7, 3.25 + i as f32]).collect();
+        let pts: Vec<[f32; 3]> = (0..1000)
+            .map(|i| [i as f32 * 0.001, -(i as f32) * 1e-7, 3.25 + i as f32])
+            .collect();
         let p = dir.join("a.ply");
         write_ply(&p, &pts).unwrap();
         assert_eq!(read_ply(&p).unwrap(), pts);

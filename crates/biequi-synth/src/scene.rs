@@ -85,7 +85,12 @@ impl FreeGrid {
         for dj in -r..=r {
             for di in -r..=r {
                 let (i, j) = (ci + di, cj + dj);
-                if i < 0 || j < 0 || i >= self.nx as i64 || j >= self.ny as i64 || !self.free[j as usize * self.nx + i as usize] {
+                if i < 0
+                    || j < 0
+                    || i >= self.nx as i64
+                    || j >= self.ny as i64
+                    || !self.free[j as usize * self.nx + i as usize]
+                {
                     return false;
                 }
             }
@@ -97,7 +102,12 @@ impl FreeGrid {
     pub fn free_cells(&self) -> Vec<[f64; 2]> {
         (0..self.nx * self.ny)
             .filter(|&k| self.free[k])
-            .map(|k| [self.x0 + ((k % self.nx) as f64 + 0.5) * self.cell, self.y0 + ((k / self.nx) as f64 + 0.5) * self.cell])
+            .map(|k| {
+                [
+                    self.x0 + ((k % self.nx) as f64 + 0.5) * self.cell,
+                    self.y0 + ((k / self.nx) as f64 + 0.5) * self.cell,
+                ]
+            })
             .collect()
     }
 }
@@ -173,7 +183,12 @@ impl Frame2 {
     }
     fn sub(&self, lx: f64, ly: f64, lz: f64, dth: f64) -> Frame2 {
         let (x, y) = self.pt(lx, ly);
-        Frame2 { x, y, z: self.z + lz, th: self.th + dth }
+        Frame2 {
+            x,
+            y,
+            z: self.z + lz,
+            th: self.th + dth,
+        }
     }
     /// Axis-aligned bounds of the local rectangle [-w/2, w/2] × [-d/2, d/2].
     fn footprint(&self, w: f64, d: f64, height: f64) -> Footprint {
@@ -278,21 +293,47 @@ pub fn generate_scene_with(seed: u64, mix: Option<MeshMix<'_>>) -> Scene {
     };
     b.layout();
     b.shell();
-    let kinds = [RoomKind::Living, RoomKind::Bedroom, RoomKind::Kitchen, RoomKind::Office, RoomKind::Storage];
+    let kinds = [
+        RoomKind::Living,
+        RoomKind::Bedroom,
+        RoomKind::Kitchen,
+        RoomKind::Office,
+        RoomKind::Storage,
+    ];
     let n_rooms = b.rects.iter().map(|r| r.room).max().unwrap_or(0) + 1;
     let room_kinds: Vec<RoomKind> = (0..n_rooms).map(|_| *b.rng.pick(&kinds)).collect();
     for ri in 0..b.rects.len() {
         let kind = room_kinds[b.rects[ri].room];
         b.furnish(ri, kind);
     }
-    let Builder { prims, foot, rects, connections, used, .. } = b;
-    Scene { free_grid: None, meshes_used: used.into_iter().collect(), seed, height: h, rects, connections, footprints: foot, bvh: Bvh::build(prims) }
+    let Builder {
+        prims,
+        foot,
+        rects,
+        connections,
+        used,
+        ..
+    } = b;
+    Scene {
+        free_grid: None,
+        meshes_used: used.into_iter().collect(),
+        seed,
+        height: h,
+        rects,
+        connections,
+        footprints: foot,
+        bvh: Bvh::build(prims),
+    }
 }
 
 /// A scene made of one whole furnished room of the library (index `mi`, role Room).
 pub fn room_scene(seed: u64, lib: &AssetLibrary, mi: usize) -> Scene {
     let m = &lib.meshes[mi];
-    let prims: Vec<Primitive> = m.triangles.iter().map(|t| Primitive::triangle(t[0], t[1], t[2])).collect();
+    let prims: Vec<Primitive> = m
+        .triangles
+        .iter()
+        .map(|t| Primitive::triangle(t[0], t[1], t[2]))
+        .collect();
     let bvh = Bvh::build(prims);
     let b = bvh.bounds();
     let cell = 0.1;
@@ -332,24 +373,53 @@ pub fn room_scene(seed: u64, lib: &AssetLibrary, mi: usize) -> Scene {
                 continue;
             }
             let o = V3::new(x, y, 1.0);
-            let down = bvh.intersect(&crate::geom::Ray { o, d: V3::new(0.0, 0.0, -1.0) }, 1e-6, 2.0);
+            let down = bvh.intersect(
+                &crate::geom::Ray {
+                    o,
+                    d: V3::new(0.0, 0.0, -1.0),
+                },
+                1e-6,
+                2.0,
+            );
             let floor = down.is_some_and(|h| h.t > 0.9 && h.t < 1.1);
             // Enclosed: eight horizontal rays at 1.2 m all meet something within 25 m.
             let enclosed = (0..8).all(|k| {
                 let a = k as f64 * std::f64::consts::FRAC_PI_4;
                 let d = V3::new(a.cos(), a.sin(), 0.0);
-                bvh.intersect(&crate::geom::Ray { o: V3::new(x, y, 1.2), d }, 1e-6, 25.0).is_some()
+                bvh.intersect(
+                    &crate::geom::Ray {
+                        o: V3::new(x, y, 1.2),
+                        d,
+                    },
+                    1e-6,
+                    25.0,
+                )
+                .is_some()
             });
             free[j * nx + i] = floor && enclosed;
         }
     }
-    let grid = FreeGrid { x0, y0, cell, nx, ny, free, occupied };
+    let grid = FreeGrid {
+        x0,
+        y0,
+        cell,
+        nx,
+        ny,
+        free,
+        occupied,
+    };
     Scene {
         free_grid: Some(grid),
         meshes_used: vec![mi],
         seed,
         height: b.max.z,
-        rects: vec![Rect { x0: b.min.x, y0: b.min.y, x1: b.max.x, y1: b.max.y, room: 0 }],
+        rects: vec![Rect {
+            x0: b.min.x,
+            y0: b.min.y,
+            x1: b.max.x,
+            y1: b.max.y,
+            room: 0,
+        }],
         connections: Vec::new(),
         footprints: Vec::new(),
         bvh,
@@ -361,30 +431,72 @@ impl<'r> Builder<'r> {
         let r = &mut *self.rng;
         let w = r.range(3.0, 7.0);
         let d = r.range(3.0, 6.0);
-        self.rects.push(Rect { x0: 0.0, y0: 0.0, x1: w, y1: d, room: 0 });
+        self.rects.push(Rect {
+            x0: 0.0,
+            y0: 0.0,
+            x1: w,
+            y1: d,
+            room: 0,
+        });
         if r.chance(0.45) {
             // L-shape: a wing on the +x side, flush with the bottom or the top wall.
             let w2 = r.range(1.6, 3.2);
             let d2 = r.range(1.6, (d - 0.6).min(3.5));
             let (y0, y1) = if r.chance(0.5) { (0.0, d2) } else { (d - d2, d) };
-            self.rects.push(Rect { x0: w, y0, x1: w + w2, y1, room: 0 });
+            self.rects.push(Rect {
+                x0: w,
+                y0,
+                x1: w + w2,
+                y1,
+                room: 0,
+            });
         }
         if r.chance(0.5) {
             // Adjoining room on the +y side, behind an interior wall with a door.
             let w3 = r.range(2.5, 5.0).min(w);
             let xa = r.range(0.0, (w - w3).max(0.0));
             let d3 = r.range(2.5, 4.5);
-            self.rects.push(Rect { x0: xa, y0: d, x1: xa + w3, y1: d + d3, room: 1 });
+            self.rects.push(Rect {
+                x0: xa,
+                y0: d,
+                x1: xa + w3,
+                y1: d + d3,
+                room: 1,
+            });
         }
     }
 
     fn edges(&self, ri: usize) -> [Edge; 4] {
         let r = &self.rects[ri];
         [
-            Edge { along: 0, c: r.y0, a: r.x0, b: r.x1, s: -1.0 },
-            Edge { along: 0, c: r.y1, a: r.x0, b: r.x1, s: 1.0 },
-            Edge { along: 1, c: r.x0, a: r.y0, b: r.y1, s: -1.0 },
-            Edge { along: 1, c: r.x1, a: r.y0, b: r.y1, s: 1.0 },
+            Edge {
+                along: 0,
+                c: r.y0,
+                a: r.x0,
+                b: r.x1,
+                s: -1.0,
+            },
+            Edge {
+                along: 0,
+                c: r.y1,
+                a: r.x0,
+                b: r.x1,
+                s: 1.0,
+            },
+            Edge {
+                along: 1,
+                c: r.x0,
+                a: r.y0,
+                b: r.y1,
+                s: -1.0,
+            },
+            Edge {
+                along: 1,
+                c: r.x1,
+                a: r.y0,
+                b: r.y1,
+                s: 1.0,
+            },
         ]
     }
 
@@ -407,7 +519,10 @@ impl<'r> Builder<'r> {
         }
         let (x0, y0) = Self::xy(along, u[0], p[0].min(p[1]));
         let (x1, y1) = Self::xy(along, u[1], p[0].max(p[1]));
-        self.prims.push(Primitive::aabox(V3::new(x0.min(x1), y0.min(y1), z[0]), V3::new(x0.max(x1), y0.max(y1), z[1])));
+        self.prims.push(Primitive::aabox(
+            V3::new(x0.min(x1), y0.min(y1), z[0]),
+            V3::new(x0.max(x1), y0.max(y1), z[1]),
+        ));
     }
 
     /// Walls, floors, ceilings, openings and fixtures.
@@ -415,8 +530,14 @@ impl<'r> Builder<'r> {
         let h = self.h;
         // Floors and ceilings.
         for r in self.rects.clone() {
-            self.prims.push(Primitive::aabox(V3::new(r.x0 - 0.2, r.y0 - 0.2, -0.1), V3::new(r.x1 + 0.2, r.y1 + 0.2, 0.0)));
-            self.prims.push(Primitive::aabox(V3::new(r.x0 - 0.2, r.y0 - 0.2, h), V3::new(r.x1 + 0.2, r.y1 + 0.2, h + 0.1)));
+            self.prims.push(Primitive::aabox(
+                V3::new(r.x0 - 0.2, r.y0 - 0.2, -0.1),
+                V3::new(r.x1 + 0.2, r.y1 + 0.2, 0.0),
+            ));
+            self.prims.push(Primitive::aabox(
+                V3::new(r.x0 - 0.2, r.y0 - 0.2, h),
+                V3::new(r.x1 + 0.2, r.y1 + 0.2, h + 0.1),
+            ));
         }
         let baseboards = self.rng.chance(0.7);
         let mut n_windows = 0;
@@ -458,8 +579,18 @@ impl<'r> Builder<'r> {
                     n[1 - e.along] = e.s;
                     if self.rects[qi].room == self.rects[ri].room {
                         if ri < qi {
-                            self.connections.push(Connection { a: ri, b: qi, centre: [cx, cy], normal: n });
-                            self.connections.push(Connection { a: qi, b: ri, centre: [cx, cy], normal: [-n[0], -n[1]] });
+                            self.connections.push(Connection {
+                                a: ri,
+                                b: qi,
+                                centre: [cx, cy],
+                                normal: n,
+                            });
+                            self.connections.push(Connection {
+                                a: qi,
+                                b: ri,
+                                centre: [cx, cy],
+                                normal: [-n[0], -n[1]],
+                            });
                         }
                         continue;
                     }
@@ -469,18 +600,41 @@ impl<'r> Builder<'r> {
                     let dw = self.rng.range(0.8, 1.0).min(hi - lo - 0.3);
                     let u0 = self.rng.range(lo + 0.15, hi - 0.15 - dw);
                     let dh = self.rng.range(2.0, 2.15).min(h - 0.1);
-                    let door = Opening { u0, u1: u0 + dw, z0: 0.0, z1: dh, kind: OpeningKind::Door };
+                    let door = Opening {
+                        u0,
+                        u1: u0 + dw,
+                        z0: 0.0,
+                        z1: dh,
+                        kind: OpeningKind::Door,
+                    };
                     let (dx, dy) = Self::xy(e.along, u0 + dw * 0.5, e.c);
-                    self.connections.push(Connection { a: ri, b: qi, centre: [dx, dy], normal: n });
-                    self.connections.push(Connection { a: qi, b: ri, centre: [dx, dy], normal: [-n[0], -n[1]] });
+                    self.connections.push(Connection {
+                        a: ri,
+                        b: qi,
+                        centre: [dx, dy],
+                        normal: n,
+                    });
+                    self.connections.push(Connection {
+                        a: qi,
+                        b: ri,
+                        centre: [dx, dy],
+                        normal: [-n[0], -n[1]],
+                    });
                     // Keep furniture out of the swing zone on both sides.
                     let (ax, ay) = Self::xy(e.along, u0 - 0.1, e.c - 0.9);
                     let (bx, by) = Self::xy(e.along, u0 + dw + 0.1, e.c + 0.9);
-                    self.foot.push(Footprint { min: [ax.min(bx), ay.min(by)], max: [ax.max(bx), ay.max(by)], height: 0.0 });
+                    self.foot.push(Footprint {
+                        min: [ax.min(bx), ay.min(by)],
+                        max: [ax.max(bx), ay.max(by)],
+                        height: 0.0,
+                    });
                     let p = [e.c - INNER_T * 0.5, e.c + INNER_T * 0.5];
                     self.wall(e, lo, hi, 0.0, 0.0, p, &[door], false);
                     // Furniture spans on both faces of the interior wall.
-                    for (side, rect, face) in [(e.s, ri, e.c - e.s * INNER_T * 0.5), (-e.s, qi, e.c + e.s * INNER_T * 0.5)] {
+                    for (side, rect, face) in [
+                        (e.s, ri, e.c - e.s * INNER_T * 0.5),
+                        (-e.s, qi, e.c + e.s * INNER_T * 0.5),
+                    ] {
                         self.add_span(rect, e.along, face, side, lo, u0, h);
                         self.add_span(rect, e.along, face, side, u0 + dw, hi, h);
                     }
@@ -493,19 +647,26 @@ impl<'r> Builder<'r> {
                     let ext_b = if !self.inside_any(bxo, byo) { WALL_T } else { 0.0 };
                     let mut ops: Vec<Opening> = Vec::new();
                     let len = hi - lo;
-                    let try_add = |rng: &mut SplitMix64, w: f64, z0: f64, z1: f64, kind: OpeningKind, ops: &mut Vec<Opening>| {
-                        if len < w + 0.5 {
-                            return false;
-                        }
-                        for _ in 0..8 {
-                            let u0 = rng.range(lo + 0.25, hi - 0.25 - w);
-                            if ops.iter().all(|o| u0 > o.u1 + 0.3 || u0 + w < o.u0 - 0.3) {
-                                ops.push(Opening { u0, u1: u0 + w, z0, z1, kind });
-                                return true;
+                    let try_add =
+                        |rng: &mut SplitMix64, w: f64, z0: f64, z1: f64, kind: OpeningKind, ops: &mut Vec<Opening>| {
+                            if len < w + 0.5 {
+                                return false;
                             }
-                        }
-                        false
-                    };
+                            for _ in 0..8 {
+                                let u0 = rng.range(lo + 0.25, hi - 0.25 - w);
+                                if ops.iter().all(|o| u0 > o.u1 + 0.3 || u0 + w < o.u0 - 0.3) {
+                                    ops.push(Opening {
+                                        u0,
+                                        u1: u0 + w,
+                                        z0,
+                                        z1,
+                                        kind,
+                                    });
+                                    return true;
+                                }
+                            }
+                            false
+                        };
                     if !ext_door && self.rng.chance(0.35) {
                         let w = self.rng.range(0.8, 1.0);
                         let z1 = self.rng.range(2.0, 2.15).min(h - 0.1);
@@ -514,7 +675,11 @@ impl<'r> Builder<'r> {
                     }
                     if n_recess < 1 && self.rng.chance(0.2) {
                         let w = self.rng.range(0.8, 2.0);
-                        let z1 = if self.rng.chance(0.5) { h } else { self.rng.range(2.0, h - 0.1) };
+                        let z1 = if self.rng.chance(0.5) {
+                            h
+                        } else {
+                            self.rng.range(2.0, h - 0.1)
+                        };
                         let depth = self.rng.range(0.3, 0.8);
                         if try_add(self.rng, w, 0.0, z1, OpeningKind::Recess(depth), &mut ops) {
                             n_recess += 1;
@@ -568,25 +733,38 @@ impl<'r> Builder<'r> {
                 let bd = self.rng.range(0.15, 0.35);
                 if self.rng.chance(0.5) {
                     let y = self.rng.range(r.y0 + 0.5, r.y1 - 0.5);
-                    self.prims.push(Primitive::aabox(V3::new(r.x0, y - bw / 2.0, h - bd), V3::new(r.x1, y + bw / 2.0, h)));
+                    self.prims.push(Primitive::aabox(
+                        V3::new(r.x0, y - bw / 2.0, h - bd),
+                        V3::new(r.x1, y + bw / 2.0, h),
+                    ));
                 } else {
                     let x = self.rng.range(r.x0 + 0.5, r.x1 - 0.5);
-                    self.prims.push(Primitive::aabox(V3::new(x - bw / 2.0, r.y0, h - bd), V3::new(x + bw / 2.0, r.y1, h)));
+                    self.prims.push(Primitive::aabox(
+                        V3::new(x - bw / 2.0, r.y0, h - bd),
+                        V3::new(x + bw / 2.0, r.y1, h),
+                    ));
                 }
             }
             if self.rng.chance(0.6) {
                 let (x, y) = (r.x0 + r.w() * 0.5, r.y0 + r.d() * 0.5);
                 let drop = self.rng.range(0.05, 0.6);
                 let rad = self.rng.range(0.15, 0.3);
-                self.prims.push(Primitive::cylinder(V3::new(x, y, h - drop), 0.008, drop));
-                self.prims.push(Primitive::cylinder(V3::new(x, y, h - drop - 0.12), rad, 0.12));
+                self.prims
+                    .push(Primitive::cylinder(V3::new(x, y, h - drop), 0.008, drop));
+                self.prims
+                    .push(Primitive::cylinder(V3::new(x, y, h - drop - 0.12), rad, 0.12));
             }
             if self.rng.chance(0.2) {
                 let s = self.rng.range(0.25, 0.45);
                 let x = if self.rng.chance(0.5) { r.x0 } else { r.x1 - s };
                 let y = if self.rng.chance(0.5) { r.y0 } else { r.y1 - s };
-                self.prims.push(Primitive::aabox(V3::new(x, y, 0.0), V3::new(x + s, y + s, h)));
-                self.foot.push(Footprint { min: [x, y], max: [x + s, y + s], height: h });
+                self.prims
+                    .push(Primitive::aabox(V3::new(x, y, 0.0), V3::new(x + s, y + s, h)));
+                self.foot.push(Footprint {
+                    min: [x, y],
+                    max: [x + s, y + s],
+                    height: h,
+                });
             }
         }
     }
@@ -601,12 +779,29 @@ impl<'r> Builder<'r> {
         dir[along] = 1.0;
         let mut inward = [0.0; 2];
         inward[1 - along] = inward_sign;
-        self.spans.push(WallSpan { rect, p0: [x0, y0], dir, len: hi - lo, inward, max_height });
+        self.spans.push(WallSpan {
+            rect,
+            p0: [x0, y0],
+            dir,
+            len: hi - lo,
+            inward,
+            max_height,
+        });
     }
 
     /// A wall piece from `lo - ext_a` to `hi + ext_b` between perpendicular coordinates `p`, with openings.
     #[allow(clippy::too_many_arguments)]
-    fn wall(&mut self, e: Edge, lo: f64, hi: f64, ext_a: f64, ext_b: f64, p: [f64; 2], ops: &[Opening], baseboard: bool) {
+    fn wall(
+        &mut self,
+        e: Edge,
+        lo: f64,
+        hi: f64,
+        ext_a: f64,
+        ext_b: f64,
+        p: [f64; 2],
+        ops: &[Opening],
+        baseboard: bool,
+    ) {
         let h = self.h;
         let mut u = lo - ext_a;
         let bb = [e.c, e.c - e.s * 0.012];
@@ -620,21 +815,36 @@ impl<'r> Builder<'r> {
             match o.kind {
                 OpeningKind::Window => {
                     // Sill, and often a radiator below it.
-                    self.push_box2(e.along, [o.u0 - 0.05, o.u1 + 0.05], [e.c - e.s * 0.05, e.c + e.s * 0.02], [o.z0 - 0.03, o.z0]);
+                    self.push_box2(
+                        e.along,
+                        [o.u0 - 0.05, o.u1 + 0.05],
+                        [e.c - e.s * 0.05, e.c + e.s * 0.02],
+                        [o.z0 - 0.03, o.z0],
+                    );
                     if baseboard {
                         self.push_box2(e.along, [o.u0, o.u1], bb, [0.0, 0.08]);
                     }
                     if self.rng.chance(0.5) && o.z0 > 0.6 {
                         let rz1 = o.z0 - self.rng.range(0.1, 0.2);
                         let m = (o.u1 - o.u0) * 0.1;
-                        self.push_box2(e.along, [o.u0 + m, o.u1 - m], [e.c - e.s * 0.04, e.c - e.s * 0.12], [0.15, rz1]);
+                        self.push_box2(
+                            e.along,
+                            [o.u0 + m, o.u1 - m],
+                            [e.c - e.s * 0.04, e.c - e.s * 0.12],
+                            [0.15, rz1],
+                        );
                     }
                 }
                 OpeningKind::Recess(depth) => {
                     let back = e.c + e.s * (WALL_T + depth);
                     let pin = e.c + e.s * WALL_T;
                     // Back wall, side walls, floor and ceiling of the alcove.
-                    self.push_box2(e.along, [o.u0 - WALL_T, o.u1 + WALL_T], [back, back + e.s * WALL_T], [0.0, h]);
+                    self.push_box2(
+                        e.along,
+                        [o.u0 - WALL_T, o.u1 + WALL_T],
+                        [back, back + e.s * WALL_T],
+                        [0.0, h],
+                    );
                     self.push_box2(e.along, [o.u0 - WALL_T, o.u0], [pin, back], [0.0, h]);
                     self.push_box2(e.along, [o.u1, o.u1 + WALL_T], [pin, back], [0.0, h]);
                     self.push_box2(e.along, [o.u0, o.u1], [e.c, back], [-0.1, 0.0]);
@@ -651,21 +861,30 @@ impl<'r> Builder<'r> {
     }
 
     fn inside_plan(&self, f: &Footprint) -> bool {
-        [(f.min[0], f.min[1]), (f.max[0], f.min[1]), (f.min[0], f.max[1]), (f.max[0], f.max[1])]
-            .iter()
-            .all(|&(x, y)| self.rects.iter().any(|r| r.contains(x, y, -1e-9)))
+        [
+            (f.min[0], f.min[1]),
+            (f.max[0], f.min[1]),
+            (f.min[0], f.max[1]),
+            (f.max[0], f.max[1]),
+        ]
+        .iter()
+        .all(|&(x, y)| self.rects.iter().any(|r| r.contains(x, y, -1e-9)))
     }
 
     fn collides(&self, f: &Footprint, margin: f64) -> bool {
         self.foot.iter().any(|g| {
-            f.min[0] < g.max[0] + margin && f.max[0] > g.min[0] - margin && f.min[1] < g.max[1] + margin && f.max[1] > g.min[1] - margin
+            f.min[0] < g.max[0] + margin
+                && f.max[0] > g.min[0] - margin
+                && f.min[1] < g.max[1] + margin
+                && f.max[1] > g.min[1] - margin
         })
     }
 
     /// A frame with its back against a random wall span of rectangle `ri`, for a piece w × d × height.
     fn place_at_wall(&mut self, ri: usize, w: f64, d: f64, height: f64) -> Option<Frame2> {
-        let cands: Vec<usize> =
-            (0..self.spans.len()).filter(|&k| self.spans[k].rect == ri && self.spans[k].len >= w + 0.1 && self.spans[k].max_height >= height).collect();
+        let cands: Vec<usize> = (0..self.spans.len())
+            .filter(|&k| self.spans[k].rect == ri && self.spans[k].len >= w + 0.1 && self.spans[k].max_height >= height)
+            .collect();
         if cands.is_empty() {
             return None;
         }
@@ -715,14 +934,40 @@ impl<'r> Builder<'r> {
         let n_main = ((area / 3.5).round() as i64).clamp(1, 8);
         use RoomKind::*;
         let main: &[fn(&mut Self, usize)] = match kind {
-            Living => &[Self::sofa, Self::table_with_chairs, Self::shelf, Self::tv_stand, Self::cabinet, Self::lamp],
+            Living => &[
+                Self::sofa,
+                Self::table_with_chairs,
+                Self::shelf,
+                Self::tv_stand,
+                Self::cabinet,
+                Self::lamp,
+            ],
             Bedroom => &[Self::bed, Self::cabinet, Self::desk, Self::shelf, Self::tall_cabinet],
-            Kitchen => &[Self::counter, Self::table_with_chairs, Self::cabinet, Self::tall_cabinet],
-            Office => &[Self::desk, Self::desk, Self::shelf, Self::cabinet, Self::table_with_chairs],
-            Storage => &[Self::shelf, Self::shelf, Self::box_stack, Self::tall_cabinet, Self::box_stack],
+            Kitchen => &[
+                Self::counter,
+                Self::table_with_chairs,
+                Self::cabinet,
+                Self::tall_cabinet,
+            ],
+            Office => &[
+                Self::desk,
+                Self::desk,
+                Self::shelf,
+                Self::cabinet,
+                Self::table_with_chairs,
+            ],
+            Storage => &[
+                Self::shelf,
+                Self::shelf,
+                Self::box_stack,
+                Self::tall_cabinet,
+                Self::box_stack,
+            ],
         };
         // The first item of each list anchors the room; the rest are drawn at random.
-        if !(ri > 0 && self.rects[ri].room == 0 && self.rects.len() > 1 && self.rng.chance(0.5)) && !self.mesh_furniture(ri) {
+        if !(ri > 0 && self.rects[ri].room == 0 && self.rects.len() > 1 && self.rng.chance(0.5))
+            && !self.mesh_furniture(ri)
+        {
             main[0](self, ri);
         }
         for _ in 0..n_main {
@@ -733,7 +978,13 @@ impl<'r> Builder<'r> {
         }
         let n_small = self.rng.int(2, 6);
         for _ in 0..n_small {
-            let f = *self.rng.pick(&[Self::box_stack as fn(&mut Self, usize), Self::bin, Self::plant, Self::chair_free, Self::floor_clutter]);
+            let f = *self.rng.pick(&[
+                Self::box_stack as fn(&mut Self, usize),
+                Self::bin,
+                Self::plant,
+                Self::chair_free,
+                Self::floor_clutter,
+            ]);
             f(self, ri);
         }
         if self.rng.chance(0.7) {
@@ -748,9 +999,16 @@ impl<'r> Builder<'r> {
         let lib = self.mix.expect("meshes need a library").lib;
         let th = fr.th + quarter as f64 * std::f64::consts::FRAC_PI_2;
         let (sn, cs) = th.sin_cos();
-        let place = |v: &V3| V3::new(fr.x + scale * (cs * v.x - sn * v.y), fr.y + scale * (sn * v.x + cs * v.y), fr.z + scale * v.z);
+        let place = |v: &V3| {
+            V3::new(
+                fr.x + scale * (cs * v.x - sn * v.y),
+                fr.y + scale * (sn * v.x + cs * v.y),
+                fr.z + scale * v.z,
+            )
+        };
         for t in &lib.meshes[mi].triangles {
-            self.prims.push(Primitive::triangle(place(&t[0]), place(&t[1]), place(&t[2])));
+            self.prims
+                .push(Primitive::triangle(place(&t[0]), place(&t[1]), place(&t[2])));
         }
         self.used.insert(mi);
     }
@@ -766,8 +1024,16 @@ impl<'r> Builder<'r> {
         let scale = self.rng.range(0.9, 1.1);
         let quarter = self.rng.int(0, 3);
         let size = mix.lib.meshes[mi].size * scale;
-        let (w, d) = if quarter % 2 == 0 { (size.x, size.y) } else { (size.y, size.x) };
-        let fr = if self.rng.chance(0.6) { self.place_at_wall(ri, w, d, size.z) } else { self.place_free(ri, w, d, size.z, 0.3, false) };
+        let (w, d) = if quarter % 2 == 0 {
+            (size.x, size.y)
+        } else {
+            (size.y, size.x)
+        };
+        let fr = if self.rng.chance(0.6) {
+            self.place_at_wall(ri, w, d, size.z)
+        } else {
+            self.place_free(ri, w, d, size.z, 0.3, false)
+        };
         if let Some(fr) = fr {
             self.add_mesh(&fr, mi, scale, quarter);
         }
@@ -780,7 +1046,12 @@ impl<'r> Builder<'r> {
         if self.prop_meshes.is_empty() || !self.rng.chance(mix.prop_share) {
             return false;
         }
-        let fits: Vec<usize> = self.prop_meshes.iter().copied().filter(|&i| mix.lib.meshes[i].size.x.max(mix.lib.meshes[i].size.y) <= max_w).collect();
+        let fits: Vec<usize> = self
+            .prop_meshes
+            .iter()
+            .copied()
+            .filter(|&i| mix.lib.meshes[i].size.x.max(mix.lib.meshes[i].size.y) <= max_w)
+            .collect();
         if fits.is_empty() {
             return false;
         }
@@ -800,7 +1071,8 @@ impl<'r> Builder<'r> {
             if round {
                 self.prims.push(fr.cyl(lx, ly, 0.0, t * 0.5, h));
             } else {
-                self.prims.push(fr.bx([lx - t / 2.0, ly - t / 2.0, 0.0], [lx + t / 2.0, ly + t / 2.0, h]));
+                self.prims
+                    .push(fr.bx([lx - t / 2.0, ly - t / 2.0, 0.0], [lx + t / 2.0, ly + t / 2.0, h]));
             }
         }
     }
@@ -815,25 +1087,38 @@ impl<'r> Builder<'r> {
         };
         let h = self.rng.range(0.72, 0.78);
         // Reserve room for chairs around the table.
-        let Some(fr) = self.place_free(ri, w + 1.0, d + 1.0, h, 0.2, false) else { return };
+        let Some(fr) = self.place_free(ri, w + 1.0, d + 1.0, h, 0.2, false) else {
+            return;
+        };
         let tt = self.rng.range(0.025, 0.05);
         if round {
             self.prims.push(fr.cyl(0.0, 0.0, h - tt, w * 0.5, tt));
             self.prims.push(fr.cyl(0.0, 0.0, 0.0, 0.05, h - tt));
             self.prims.push(fr.cyl(0.0, 0.0, 0.0, 0.25, 0.03));
         } else {
-            self.prims.push(fr.bx([-w / 2.0, -d / 2.0, h - tt], [w / 2.0, d / 2.0, h]));
+            self.prims
+                .push(fr.bx([-w / 2.0, -d / 2.0, h - tt], [w / 2.0, d / 2.0, h]));
             let roundl = self.rng.chance(0.4);
             self.legs(&fr, w, d, h - tt, 0.06, roundl);
         }
         self.clutter_on(&fr, w * 0.8, d * 0.8, h, 4);
         let n_ch = self.rng.int(0, 4);
-        let sides = [(0.0, -(d / 2.0 + 0.3), 0.0), (0.0, d / 2.0 + 0.3, std::f64::consts::PI), (-(w / 2.0 + 0.3), 0.0, -std::f64::consts::FRAC_PI_2), (w / 2.0 + 0.3, 0.0, std::f64::consts::FRAC_PI_2)];
+        let sides = [
+            (0.0, -(d / 2.0 + 0.3), 0.0),
+            (0.0, d / 2.0 + 0.3, std::f64::consts::PI),
+            (-(w / 2.0 + 0.3), 0.0, -std::f64::consts::FRAC_PI_2),
+            (w / 2.0 + 0.3, 0.0, std::f64::consts::FRAC_PI_2),
+        ];
         for k in 0..n_ch as usize {
             let (lx, ly, dth) = sides[k];
             // Chairs face the table: their back (local +y) points away from it.
             let jitter = self.rng.range(-0.25, 0.25);
-            let c = fr.sub(lx + self.rng.range(-0.1, 0.1), ly, 0.0, dth + std::f64::consts::PI + jitter);
+            let c = fr.sub(
+                lx + self.rng.range(-0.1, 0.1),
+                ly,
+                0.0,
+                dth + std::f64::consts::PI + jitter,
+            );
             self.chair(&c);
         }
     }
@@ -842,11 +1127,13 @@ impl<'r> Builder<'r> {
         let s = self.rng.range(0.4, 0.48);
         let sh = self.rng.range(0.43, 0.48);
         let t = 0.035;
-        self.prims.push(fr.bx([-s / 2.0, -s / 2.0, sh - t], [s / 2.0, s / 2.0, sh]));
+        self.prims
+            .push(fr.bx([-s / 2.0, -s / 2.0, sh - t], [s / 2.0, s / 2.0, sh]));
         let round = self.rng.chance(0.5);
         self.legs(fr, s, s, sh - t, 0.03, round);
         let bh = self.rng.range(0.3, 0.5);
-        self.prims.push(fr.bx([-s / 2.0, s / 2.0 - 0.03, sh], [s / 2.0, s / 2.0, sh + bh]));
+        self.prims
+            .push(fr.bx([-s / 2.0, s / 2.0 - 0.03, sh], [s / 2.0, s / 2.0, sh + bh]));
     }
 
     fn chair_free(&mut self, ri: usize) {
@@ -859,16 +1146,22 @@ impl<'r> Builder<'r> {
         let w = self.rng.range(0.6, 1.6);
         let d = self.rng.range(0.25, 0.4);
         let h = self.rng.range(0.8, 2.1);
-        let Some(fr) = self.place_at_wall(ri, w, d, h) else { return };
+        let Some(fr) = self.place_at_wall(ri, w, d, h) else {
+            return;
+        };
         let t = 0.02;
-        self.prims.push(fr.bx([-w / 2.0, -d / 2.0, 0.0], [-w / 2.0 + t, d / 2.0, h]));
-        self.prims.push(fr.bx([w / 2.0 - t, -d / 2.0, 0.0], [w / 2.0, d / 2.0, h]));
-        self.prims.push(fr.bx([-w / 2.0, d / 2.0 - 0.01, 0.0], [w / 2.0, d / 2.0, h]));
+        self.prims
+            .push(fr.bx([-w / 2.0, -d / 2.0, 0.0], [-w / 2.0 + t, d / 2.0, h]));
+        self.prims
+            .push(fr.bx([w / 2.0 - t, -d / 2.0, 0.0], [w / 2.0, d / 2.0, h]));
+        self.prims
+            .push(fr.bx([-w / 2.0, d / 2.0 - 0.01, 0.0], [w / 2.0, d / 2.0, h]));
         let n = ((h / 0.35) as i64).max(2);
         let step = h / n as f64;
         for k in 0..=n {
             let z = (k as f64 * step).min(h - t);
-            self.prims.push(fr.bx([-w / 2.0 + t, -d / 2.0, z], [w / 2.0 - t, d / 2.0 - 0.01, z + t]));
+            self.prims
+                .push(fr.bx([-w / 2.0 + t, -d / 2.0, z], [w / 2.0 - t, d / 2.0 - 0.01, z + t]));
             if k < n {
                 self.books(&fr, -w / 2.0 + t, w / 2.0 - t, d, z + t, step - t - 0.02);
             }
@@ -895,33 +1188,50 @@ impl<'r> Builder<'r> {
             }
             let yb = d / 2.0 - 0.01;
             self.prims.push(fr.bx([x, yb - bd, z], [x + bw, yb, z + bh]));
-            x += bw + if self.rng.chance(0.2) { self.rng.range(0.005, 0.05) } else { 0.001 };
+            x += bw
+                + if self.rng.chance(0.2) {
+                    self.rng.range(0.005, 0.05)
+                } else {
+                    0.001
+                };
         }
     }
 
     fn sofa(&mut self, ri: usize) {
         let w = self.rng.range(1.5, 2.4);
         let d = self.rng.range(0.8, 1.0);
-        let Some(fr) = self.place_at_wall(ri, w, d, 0.9) else { return };
+        let Some(fr) = self.place_at_wall(ri, w, d, 0.9) else {
+            return;
+        };
         let base = self.rng.range(0.35, 0.45);
         let bt = self.rng.range(0.15, 0.25);
         let aw = self.rng.range(0.12, 0.25);
         let bh = self.rng.range(0.75, 0.9);
         let ah = self.rng.range(0.55, 0.65);
-        self.prims.push(fr.bx([-w / 2.0, -d / 2.0, 0.08], [w / 2.0, d / 2.0, base]));
-        self.prims.push(fr.bx([-w / 2.0, d / 2.0 - bt, base], [w / 2.0, d / 2.0, bh]));
-        self.prims.push(fr.bx([-w / 2.0, -d / 2.0, base], [-w / 2.0 + aw, d / 2.0 - bt, ah]));
-        self.prims.push(fr.bx([w / 2.0 - aw, -d / 2.0, base], [w / 2.0, d / 2.0 - bt, ah]));
+        self.prims
+            .push(fr.bx([-w / 2.0, -d / 2.0, 0.08], [w / 2.0, d / 2.0, base]));
+        self.prims
+            .push(fr.bx([-w / 2.0, d / 2.0 - bt, base], [w / 2.0, d / 2.0, bh]));
+        self.prims
+            .push(fr.bx([-w / 2.0, -d / 2.0, base], [-w / 2.0 + aw, d / 2.0 - bt, ah]));
+        self.prims
+            .push(fr.bx([w / 2.0 - aw, -d / 2.0, base], [w / 2.0, d / 2.0 - bt, ah]));
         self.legs(&fr, w, d, 0.08, 0.05, true);
         let n = self.rng.int(2, 3);
         let cw = (w - 2.0 * aw) / n as f64;
         for k in 0..n {
             let x = -w / 2.0 + aw + k as f64 * cw;
-            self.prims.push(fr.bx([x + 0.01, -d / 2.0 + 0.02, base], [x + cw - 0.01, d / 2.0 - bt, base + 0.1]));
+            self.prims.push(fr.bx(
+                [x + 0.01, -d / 2.0 + 0.02, base],
+                [x + cw - 0.01, d / 2.0 - bt, base + 0.1],
+            ));
         }
         if self.rng.chance(0.6) {
             let x = self.rng.range(-w / 2.0 + aw + 0.1, w / 2.0 - aw - 0.5);
-            self.prims.push(fr.sub(x + 0.2, d / 2.0 - bt - 0.1, base + 0.1, self.rng.range(-0.3, 0.3)).bx([-0.2, -0.06, 0.0], [0.2, 0.06, 0.35]));
+            self.prims.push(
+                fr.sub(x + 0.2, d / 2.0 - bt - 0.1, base + 0.1, self.rng.range(-0.3, 0.3))
+                    .bx([-0.2, -0.06, 0.0], [0.2, 0.06, 0.35]),
+            );
         }
         // A coffee table in front, sometimes.
         if self.rng.chance(0.5) {
@@ -932,7 +1242,8 @@ impl<'r> Builder<'r> {
             if self.inside_plan(&f) && !self.collides(&f, 0.05) {
                 self.foot.push(f);
                 let th = self.rng.range(0.35, 0.45);
-                self.prims.push(c.bx([-tw / 2.0, -td / 2.0, th - 0.04], [tw / 2.0, td / 2.0, th]));
+                self.prims
+                    .push(c.bx([-tw / 2.0, -td / 2.0, th - 0.04], [tw / 2.0, td / 2.0, th]));
                 self.legs(&c, tw, td, th - 0.04, 0.04, false);
                 self.clutter_on(&c, tw * 0.8, td * 0.8, th, 3);
             }
@@ -942,21 +1253,34 @@ impl<'r> Builder<'r> {
     fn bed(&mut self, ri: usize) {
         let w = *self.rng.pick(&[0.9, 1.2, 1.4, 1.6, 1.8]) + 0.1;
         let l = self.rng.range(2.0, 2.2);
-        let Some(fr) = self.place_at_wall(ri, w, l, 1.2) else { return };
+        let Some(fr) = self.place_at_wall(ri, w, l, 1.2) else {
+            return;
+        };
         let fh = self.rng.range(0.2, 0.35);
         let mh = self.rng.range(0.18, 0.25);
-        self.prims.push(fr.bx([-w / 2.0, -l / 2.0, 0.05], [w / 2.0, l / 2.0, fh]));
+        self.prims
+            .push(fr.bx([-w / 2.0, -l / 2.0, 0.05], [w / 2.0, l / 2.0, fh]));
         self.legs(&fr, w, l, 0.05, 0.05, false);
-        self.prims.push(fr.bx([-w / 2.0 + 0.03, -l / 2.0 + 0.03, fh], [w / 2.0 - 0.03, l / 2.0 - 0.08, fh + mh]));
+        self.prims.push(fr.bx(
+            [-w / 2.0 + 0.03, -l / 2.0 + 0.03, fh],
+            [w / 2.0 - 0.03, l / 2.0 - 0.08, fh + mh],
+        ));
         let hb = self.rng.range(0.9, 1.2);
-        self.prims.push(fr.bx([-w / 2.0, l / 2.0 - 0.06, 0.0], [w / 2.0, l / 2.0, hb]));
+        self.prims
+            .push(fr.bx([-w / 2.0, l / 2.0 - 0.06, 0.0], [w / 2.0, l / 2.0, hb]));
         // Duvet over most of the mattress, pillows at the head.
-        self.prims.push(fr.bx([-w / 2.0 + 0.01, -l / 2.0 + 0.01, fh + mh], [w / 2.0 - 0.01, l / 2.0 - 0.5, fh + mh + 0.06]));
+        self.prims.push(fr.bx(
+            [-w / 2.0 + 0.01, -l / 2.0 + 0.01, fh + mh],
+            [w / 2.0 - 0.01, l / 2.0 - 0.5, fh + mh + 0.06],
+        ));
         let np = if w > 1.3 { 2 } else { 1 };
         for k in 0..np {
             let pw = (w - 0.2) / np as f64;
             let x = -w / 2.0 + 0.1 + k as f64 * pw;
-            self.prims.push(fr.bx([x + 0.03, l / 2.0 - 0.45, fh + mh], [x + pw - 0.03, l / 2.0 - 0.12, fh + mh + 0.13]));
+            self.prims.push(fr.bx(
+                [x + 0.03, l / 2.0 - 0.45, fh + mh],
+                [x + pw - 0.03, l / 2.0 - 0.12, fh + mh + 0.13],
+            ));
         }
         // Nightstand beside the head.
         let side = if self.rng.chance(0.5) { 1.0 } else { -1.0 };
@@ -971,7 +1295,8 @@ impl<'r> Builder<'r> {
     }
 
     fn cabinet_body(&mut self, fr: &Frame2, w: f64, d: f64, h: f64, z0: f64) {
-        self.prims.push(fr.bx([-w / 2.0, -d / 2.0 + 0.02, z0], [w / 2.0, d / 2.0, z0 + h]));
+        self.prims
+            .push(fr.bx([-w / 2.0, -d / 2.0 + 0.02, z0], [w / 2.0, d / 2.0, z0 + h]));
         let nd = ((w / 0.5).round() as i64).max(1);
         let dw = w / nd as f64;
         let drawers = self.rng.chance(0.4);
@@ -982,13 +1307,25 @@ impl<'r> Builder<'r> {
                 let rh = h / nr as f64;
                 for j in 0..nr {
                     let z = z0 + j as f64 * rh;
-                    self.prims.push(fr.bx([x + 0.004, -d / 2.0, z + 0.004], [x + dw - 0.004, -d / 2.0 + 0.02, z + rh - 0.004]));
-                    self.prims.push(fr.bx([x + dw / 2.0 - 0.06, -d / 2.0 - 0.025, z + rh / 2.0 - 0.01], [x + dw / 2.0 + 0.06, -d / 2.0, z + rh / 2.0 + 0.01]));
+                    self.prims.push(fr.bx(
+                        [x + 0.004, -d / 2.0, z + 0.004],
+                        [x + dw - 0.004, -d / 2.0 + 0.02, z + rh - 0.004],
+                    ));
+                    self.prims.push(fr.bx(
+                        [x + dw / 2.0 - 0.06, -d / 2.0 - 0.025, z + rh / 2.0 - 0.01],
+                        [x + dw / 2.0 + 0.06, -d / 2.0, z + rh / 2.0 + 0.01],
+                    ));
                 }
             } else {
-                self.prims.push(fr.bx([x + 0.004, -d / 2.0, z0 + 0.004], [x + dw - 0.004, -d / 2.0 + 0.02, z0 + h - 0.004]));
+                self.prims.push(fr.bx(
+                    [x + 0.004, -d / 2.0, z0 + 0.004],
+                    [x + dw - 0.004, -d / 2.0 + 0.02, z0 + h - 0.004],
+                ));
                 let hx = if k % 2 == 0 { x + dw - 0.06 } else { x + 0.04 };
-                self.prims.push(fr.bx([hx, -d / 2.0 - 0.025, z0 + h * 0.5 - 0.08], [hx + 0.02, -d / 2.0, z0 + h * 0.5 + 0.08]));
+                self.prims.push(fr.bx(
+                    [hx, -d / 2.0 - 0.025, z0 + h * 0.5 - 0.08],
+                    [hx + 0.02, -d / 2.0, z0 + h * 0.5 + 0.08],
+                ));
             }
         }
     }
@@ -997,7 +1334,9 @@ impl<'r> Builder<'r> {
         let w = self.rng.range(0.4, 1.4);
         let d = self.rng.range(0.4, 0.6);
         let h = self.rng.range(0.6, 1.2);
-        let Some(fr) = self.place_at_wall(ri, w, d, h) else { return };
+        let Some(fr) = self.place_at_wall(ri, w, d, h) else {
+            return;
+        };
         self.cabinet_body(&fr, w, d, h, 0.0);
         self.clutter_on(&fr, w * 0.9, d * 0.8, h, 3);
     }
@@ -1006,7 +1345,9 @@ impl<'r> Builder<'r> {
         let w = self.rng.range(0.6, 1.8);
         let d = self.rng.range(0.45, 0.65);
         let h = self.rng.range(1.7, 2.2).min(self.h - 0.1);
-        let Some(fr) = self.place_at_wall(ri, w, d, h) else { return };
+        let Some(fr) = self.place_at_wall(ri, w, d, h) else {
+            return;
+        };
         self.cabinet_body(&fr, w, d, h, 0.0);
         if self.rng.chance(0.5) {
             self.box_on(&fr, h);
@@ -1017,29 +1358,39 @@ impl<'r> Builder<'r> {
         let w = self.rng.range(1.0, 2.0);
         let d = self.rng.range(0.35, 0.5);
         let h = self.rng.range(0.4, 0.6);
-        let Some(fr) = self.place_at_wall(ri, w, d, h + 0.8) else { return };
+        let Some(fr) = self.place_at_wall(ri, w, d, h + 0.8) else {
+            return;
+        };
         self.cabinet_body(&fr, w, d, h, 0.0);
         let tw = self.rng.range(0.8, (w - 0.1).min(1.5));
         let th = tw * 0.58;
         self.prims.push(fr.bx([-0.15, -0.1, h], [0.15, 0.1, h + 0.02]));
         self.prims.push(fr.bx([-0.03, 0.0, h], [0.03, 0.04, h + 0.12]));
         // Black glossy screen: many missing returns.
-        self.prims.push(fr.bx([-tw / 2.0, -0.01, h + 0.08], [tw / 2.0, 0.04, h + 0.08 + th]).with_dropout(0.5));
+        self.prims.push(
+            fr.bx([-tw / 2.0, -0.01, h + 0.08], [tw / 2.0, 0.04, h + 0.08 + th])
+                .with_dropout(0.5),
+        );
     }
 
     fn counter(&mut self, ri: usize) {
         let w = self.rng.range(1.5, 3.5);
         let d = 0.62;
-        let Some(fr) = self.place_at_wall(ri, w, d, 2.2f64.min(self.h - 0.1)) else { return };
+        let Some(fr) = self.place_at_wall(ri, w, d, 2.2f64.min(self.h - 0.1)) else {
+            return;
+        };
         let h = self.rng.range(0.86, 0.92);
-        self.prims.push(fr.bx([-w / 2.0, -d / 2.0 + 0.08, 0.0], [w / 2.0, d / 2.0, 0.1]));
+        self.prims
+            .push(fr.bx([-w / 2.0, -d / 2.0 + 0.08, 0.0], [w / 2.0, d / 2.0, 0.1]));
         self.cabinet_body(&fr, w, d - 0.03, h - 0.14, 0.1);
-        self.prims.push(fr.bx([-w / 2.0, -d / 2.0 - 0.02, h - 0.04], [w / 2.0, d / 2.0, h]));
+        self.prims
+            .push(fr.bx([-w / 2.0, -d / 2.0 - 0.02, h - 0.04], [w / 2.0, d / 2.0, h]));
         // Sink: a basin cut as a darker box below the top.
         if self.rng.chance(0.6) {
             let x = self.rng.range(-w / 2.0 + 0.4, w / 2.0 - 0.4);
             self.prims.push(fr.cyl(x, 0.15, h, 0.012, 0.3));
-            self.prims.push(fr.bx([x - 0.012, -0.05, h + 0.28], [x + 0.012, 0.15, h + 0.3]));
+            self.prims
+                .push(fr.bx([x - 0.012, -0.05, h + 0.28], [x + 0.012, 0.15, h + 0.3]));
         }
         self.clutter_on(&fr, w * 0.9, d * 0.7, h, 5);
         if self.rng.chance(0.7) {
@@ -1055,8 +1406,11 @@ impl<'r> Builder<'r> {
         let w = self.rng.range(1.0, 1.8);
         let d = self.rng.range(0.6, 0.8);
         let h = self.rng.range(0.72, 0.76);
-        let Some(fr) = self.place_at_wall(ri, w, d, h + 0.5) else { return };
-        self.prims.push(fr.bx([-w / 2.0, -d / 2.0, h - 0.03], [w / 2.0, d / 2.0, h]));
+        let Some(fr) = self.place_at_wall(ri, w, d, h + 0.5) else {
+            return;
+        };
+        self.prims
+            .push(fr.bx([-w / 2.0, -d / 2.0, h - 0.03], [w / 2.0, d / 2.0, h]));
         if self.rng.chance(0.5) {
             self.legs(&fr, w, d, h - 0.03, 0.04, false);
         } else {
@@ -1066,7 +1420,8 @@ impl<'r> Builder<'r> {
             self.cabinet_body(&c, pw, d - 0.05, h - 0.03, 0.0);
             // A panel leg at the other end.
             let xs = -side * (w / 2.0 - 0.012);
-            self.prims.push(fr.bx([xs - 0.012, -d / 2.0 + 0.05, 0.0], [xs + 0.012, d / 2.0, h - 0.03]));
+            self.prims
+                .push(fr.bx([xs - 0.012, -d / 2.0 + 0.05, 0.0], [xs + 0.012, d / 2.0, h - 0.03]));
         }
         // Monitor on a stand, keyboard.
         let mw = self.rng.range(0.45, 0.7);
@@ -1075,11 +1430,22 @@ impl<'r> Builder<'r> {
         let m = fr.sub(mx, d / 2.0 - 0.2, h, self.rng.range(-0.3, 0.3));
         self.prims.push(m.bx([-0.12, -0.1, 0.0], [0.12, 0.1, 0.015]));
         self.prims.push(m.bx([-0.025, 0.0, 0.0], [0.025, 0.03, 0.15]));
-        self.prims.push(m.bx([-mw / 2.0, -0.03, 0.1], [mw / 2.0, 0.0, 0.1 + mh]).with_dropout(0.35));
-        self.prims.push(fr.sub(mx, -d / 2.0 + 0.15, h, self.rng.range(-0.2, 0.2)).bx([-0.22, -0.07, 0.0], [0.22, 0.07, 0.025]));
+        self.prims.push(
+            m.bx([-mw / 2.0, -0.03, 0.1], [mw / 2.0, 0.0, 0.1 + mh])
+                .with_dropout(0.35),
+        );
+        self.prims.push(
+            fr.sub(mx, -d / 2.0 + 0.15, h, self.rng.range(-0.2, 0.2))
+                .bx([-0.22, -0.07, 0.0], [0.22, 0.07, 0.025]),
+        );
         self.clutter_on(&fr, w * 0.9, d * 0.5, h, 3);
         if self.rng.chance(0.7) {
-            let c = fr.sub(self.rng.range(-0.3, 0.3), -d / 2.0 - 0.35, 0.0, std::f64::consts::PI + self.rng.range(-0.6, 0.6));
+            let c = fr.sub(
+                self.rng.range(-0.3, 0.3),
+                -d / 2.0 - 0.35,
+                0.0,
+                std::f64::consts::PI + self.rng.range(-0.6, 0.6),
+            );
             let f = c.footprint(0.6, 0.6, 0.95);
             if self.inside_plan(&f) && !self.collides(&f, 0.0) {
                 self.foot.push(f);
@@ -1107,14 +1473,24 @@ impl<'r> Builder<'r> {
         let w = self.rng.range(0.3, 0.7);
         let d = self.rng.range(0.3, 0.6);
         let at_wall = self.rng.chance(0.5);
-        let fr = if at_wall { self.place_at_wall(ri, w + 0.1, d + 0.1, 1.2) } else { self.place_free(ri, w + 0.1, d + 0.1, 1.2, 0.2, true) };
+        let fr = if at_wall {
+            self.place_at_wall(ri, w + 0.1, d + 0.1, 1.2)
+        } else {
+            self.place_free(ri, w + 0.1, d + 0.1, 1.2, 0.2, true)
+        };
         let Some(fr) = fr else { return };
         let mut z = 0.0;
         let (mut bw, mut bd) = (w, d);
         for _ in 0..self.rng.int(1, 3) {
             let h = self.rng.range(0.2, 0.45);
-            let c = fr.sub(self.rng.range(-0.03, 0.03), self.rng.range(-0.03, 0.03), z, self.rng.range(-0.2, 0.2));
-            self.prims.push(c.bx([-bw / 2.0, -bd / 2.0, 0.0], [bw / 2.0, bd / 2.0, h]));
+            let c = fr.sub(
+                self.rng.range(-0.03, 0.03),
+                self.rng.range(-0.03, 0.03),
+                z,
+                self.rng.range(-0.2, 0.2),
+            );
+            self.prims
+                .push(c.bx([-bw / 2.0, -bd / 2.0, 0.0], [bw / 2.0, bd / 2.0, h]));
             z += h;
             bw *= self.rng.range(0.7, 1.0);
             bd *= self.rng.range(0.7, 1.0);
@@ -1123,13 +1499,17 @@ impl<'r> Builder<'r> {
 
     fn bin(&mut self, ri: usize) {
         let r = self.rng.range(0.12, 0.2);
-        let Some(fr) = self.place_free(ri, 2.0 * r, 2.0 * r, 0.5, 0.1, true) else { return };
+        let Some(fr) = self.place_free(ri, 2.0 * r, 2.0 * r, 0.5, 0.1, true) else {
+            return;
+        };
         self.prims.push(fr.cyl(0.0, 0.0, 0.0, r, self.rng.range(0.3, 0.6)));
     }
 
     fn plant(&mut self, ri: usize) {
         let r = self.rng.range(0.12, 0.25);
-        let Some(fr) = self.place_free(ri, 2.0 * r + 0.2, 2.0 * r + 0.2, 1.2, 0.1, true) else { return };
+        let Some(fr) = self.place_free(ri, 2.0 * r + 0.2, 2.0 * r + 0.2, 1.2, 0.1, true) else {
+            return;
+        };
         let ph = self.rng.range(0.2, 0.45);
         self.prims.push(fr.cyl(0.0, 0.0, 0.0, r, ph));
         let n = self.rng.int(2, 5);
@@ -1142,24 +1522,33 @@ impl<'r> Builder<'r> {
     }
 
     fn lamp(&mut self, ri: usize) {
-        let Some(fr) = self.place_free(ri, 0.4, 0.4, 1.7, 0.1, true) else { return };
+        let Some(fr) = self.place_free(ri, 0.4, 0.4, 1.7, 0.1, true) else {
+            return;
+        };
         let h = self.rng.range(1.3, 1.8);
         self.prims.push(fr.cyl(0.0, 0.0, 0.0, 0.15, 0.03));
         self.prims.push(fr.cyl(0.0, 0.0, 0.03, 0.015, h - 0.03));
-        self.prims.push(fr.cyl(0.0, 0.0, h - 0.1, self.rng.range(0.15, 0.22), 0.25));
+        self.prims
+            .push(fr.cyl(0.0, 0.0, h - 0.1, self.rng.range(0.15, 0.22), 0.25));
     }
 
     fn floor_clutter(&mut self, ri: usize) {
         let n = self.rng.int(1, 4);
         for _ in 0..n {
-            let Some(fr) = self.place_free(ri, 0.35, 0.35, 0.3, 0.05, true) else { continue };
+            let Some(fr) = self.place_free(ri, 0.35, 0.35, 0.3, 0.05, true) else {
+                continue;
+            };
             match self.rng.int(0, 2) {
                 0 => {
                     let r = self.rng.range(0.08, 0.15);
                     self.prims.push(fr.sph(0.0, 0.0, r, r));
                 }
                 1 => {
-                    let (w, d, h) = (self.rng.range(0.15, 0.35), self.rng.range(0.1, 0.3), self.rng.range(0.1, 0.3));
+                    let (w, d, h) = (
+                        self.rng.range(0.15, 0.35),
+                        self.rng.range(0.1, 0.3),
+                        self.rng.range(0.1, 0.3),
+                    );
                     self.prims.push(fr.bx([-w / 2.0, -d / 2.0, 0.0], [w / 2.0, d / 2.0, h]));
                 }
                 _ => {
@@ -1199,14 +1588,18 @@ impl<'r> Builder<'r> {
                     for _ in 0..self.rng.int(1, 4) {
                         let bh = self.rng.range(0.015, 0.05);
                         let (bw, bd) = (self.rng.range(0.13, 0.25), self.rng.range(0.18, 0.3));
-                        self.prims.push(c.sub(0.0, 0.0, zz, self.rng.range(-0.2, 0.2)).bx([-bw / 2.0, -bd / 2.0, 0.0], [bw / 2.0, bd / 2.0, bh]));
+                        self.prims.push(
+                            c.sub(0.0, 0.0, zz, self.rng.range(-0.2, 0.2))
+                                .bx([-bw / 2.0, -bd / 2.0, 0.0], [bw / 2.0, bd / 2.0, bh]),
+                        );
                         zz += bh;
                     }
                 }
                 3 => {
                     // laptop, open
                     self.prims.push(c.bx([-0.17, -0.12, 0.0], [0.17, 0.12, 0.018]));
-                    self.prims.push(c.bx([-0.17, 0.11, 0.018], [0.17, 0.125, 0.24]).with_dropout(0.2));
+                    self.prims
+                        .push(c.bx([-0.17, 0.11, 0.018], [0.17, 0.125, 0.24]).with_dropout(0.2));
                 }
                 4 => {
                     // bowl / pot
@@ -1224,7 +1617,9 @@ impl<'r> Builder<'r> {
 
     /// Pictures, whiteboards and wall shelves: small reliefs on the large wall planes.
     fn wall_decor(&mut self, ri: usize) {
-        let cands: Vec<usize> = (0..self.spans.len()).filter(|&k| self.spans[k].rect == ri && self.spans[k].max_height >= self.h - 0.01).collect();
+        let cands: Vec<usize> = (0..self.spans.len())
+            .filter(|&k| self.spans[k].rect == ri && self.spans[k].max_height >= self.h - 0.01)
+            .collect();
         let n = self.rng.int(1, 3);
         for _ in 0..n {
             if cands.is_empty() {
@@ -1238,17 +1633,23 @@ impl<'r> Builder<'r> {
             let hgt = self.rng.range(0.3, 0.9);
             let z0 = self.rng.range(1.1, (self.h - hgt - 0.15).max(1.15));
             let u = self.rng.range(0.1, s.len - w - 0.1) + w / 2.0;
-            let depth = if self.rng.chance(0.2) { 0.2 } else { self.rng.range(0.015, 0.04) };
+            let depth = if self.rng.chance(0.2) {
+                0.2
+            } else {
+                self.rng.range(0.015, 0.04)
+            };
             let x = s.p0[0] + s.dir[0] * u + s.inward[0] * depth / 2.0;
             let y = s.p0[1] + s.dir[1] * u + s.inward[1] * depth / 2.0;
             let th = s.inward[0].atan2(-s.inward[1]);
             let fr = Frame2 { x, y, z: z0, th };
             if depth > 0.1 {
                 // A wall shelf: a board, with things on it.
-                self.prims.push(fr.bx([-w / 2.0, -depth / 2.0, 0.0], [w / 2.0, depth / 2.0, 0.025]));
+                self.prims
+                    .push(fr.bx([-w / 2.0, -depth / 2.0, 0.0], [w / 2.0, depth / 2.0, 0.025]));
                 self.clutter_on(&fr.sub(0.0, 0.0, 0.025, 0.0), w * 0.8, depth * 0.5, 0.0, 3);
             } else {
-                self.prims.push(fr.bx([-w / 2.0, -depth / 2.0, 0.0], [w / 2.0, depth / 2.0, hgt]));
+                self.prims
+                    .push(fr.bx([-w / 2.0, -depth / 2.0, 0.0], [w / 2.0, depth / 2.0, hgt]));
             }
         }
     }
@@ -1266,7 +1667,11 @@ mod tests {
         let mut shapes = std::collections::BTreeSet::new();
         for s in 0..40 {
             let sc = generate_scene(s);
-            assert!(sc.bvh.prims.len() > 30, "scene {s} has {} primitives", sc.bvh.prims.len());
+            assert!(
+                sc.bvh.prims.len() > 30,
+                "scene {s} has {} primitives",
+                sc.bvh.prims.len()
+            );
             shapes.insert(sc.rects.len());
             // The plan leaves free floor for the camera.
             let (mut free, mut total) = (0usize, 0usize);
@@ -1280,7 +1685,10 @@ mod tests {
                     }
                 }
             }
-            assert!(free as f64 > 0.05 * total as f64, "scene {s}: free floor {free}/{total}");
+            assert!(
+                free as f64 > 0.05 * total as f64,
+                "scene {s}: free floor {free}/{total}"
+            );
         }
         assert!(shapes.len() >= 2, "floor plans do not vary: {shapes:?}");
     }

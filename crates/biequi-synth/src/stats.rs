@@ -25,7 +25,13 @@ pub struct CloudStats {
 pub fn cloud_stats(pts: &[[f32; 3]]) -> CloudStats {
     let n = pts.len();
     if n == 0 {
-        return CloudStats { points: 0, mean_nn: 0.0, extent: 0.0, plane_share: 0.0, roughness: 0.0 };
+        return CloudStats {
+            points: 0,
+            mean_nn: 0.0,
+            extent: 0.0,
+            plane_share: 0.0,
+            roughness: 0.0,
+        };
     }
     let v = |p: &[f32; 3]| Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
     let (mut lo, mut hi) = (Vector3::repeat(f64::INFINITY), Vector3::repeat(f64::NEG_INFINITY));
@@ -41,9 +47,17 @@ pub fn cloud_stats(pts: &[[f32; 3]]) -> CloudStats {
     for k in (0..n).step_by(stride) {
         let q = [pts[k][0] as f64, pts[k][1] as f64, pts[k][2] as f64];
         let mut best = f64::INFINITY;
-        g5.for_each_within(q, 0.05, |i, d2| if i as usize != k && d2 < best { best = d2 });
+        g5.for_each_within(q, 0.05, |i, d2| {
+            if i as usize != k && d2 < best {
+                best = d2
+            }
+        });
         if !best.is_finite() {
-            g20.for_each_within(q, 0.2, |i, d2| if i as usize != k && d2 < best { best = d2 });
+            g20.for_each_within(q, 0.2, |i, d2| {
+                if i as usize != k && d2 < best {
+                    best = d2
+                }
+            });
         }
         if best.is_finite() {
             sum += best.sqrt();
@@ -61,7 +75,10 @@ pub fn cloud_stats(pts: &[[f32; 3]]) -> CloudStats {
             continue;
         }
         let c = acc.iter().sum::<Vector3<f64>>() / acc.len() as f64;
-        let cov = acc.iter().fold(Matrix3::zeros(), |m, p| m + (p - c) * (p - c).transpose()) / acc.len() as f64;
+        let cov = acc
+            .iter()
+            .fold(Matrix3::zeros(), |m, p| m + (p - c) * (p - c).transpose())
+            / acc.len() as f64;
         let ev = SymmetricEigen::new(cov).eigenvalues;
         rough.push(ev.min().max(0.0).sqrt());
     }
@@ -88,13 +105,21 @@ pub fn cloud_stats(pts: &[[f32; 3]]) -> CloudStats {
             }
             let nrm = nrm.normalize();
             let d = nrm.dot(&a);
-            let count = idx.iter().step_by(4).filter(|&&i| (nrm.dot(&sub[i]) - d).abs() < 0.02).count();
+            let count = idx
+                .iter()
+                .step_by(4)
+                .filter(|&&i| (nrm.dot(&sub[i]) - d).abs() < 0.02)
+                .count();
             if best.map_or(true, |(bc, _, _)| count > bc) {
                 best = Some((count, nrm, d));
             }
         }
         let Some((_, nrm, d)) = best else { break };
-        let inl: Vec<usize> = idx.iter().copied().filter(|&i| (nrm.dot(&sub[i]) - d).abs() < 0.02).collect();
+        let inl: Vec<usize> = idx
+            .iter()
+            .copied()
+            .filter(|&i| (nrm.dot(&sub[i]) - d).abs() < 0.02)
+            .collect();
         if (inl.len() as f64) < 0.05 * sub.len() as f64 {
             break;
         }
@@ -103,7 +128,13 @@ pub fn cloud_stats(pts: &[[f32; 3]]) -> CloudStats {
             alive[i] = false;
         }
     }
-    CloudStats { points: n, mean_nn, extent: (hi - lo).norm(), plane_share: on_planes as f64 / sub.len() as f64, roughness }
+    CloudStats {
+        points: n,
+        mean_nn,
+        extent: (hi - lo).norm(),
+        plane_share: on_planes as f64 / sub.len() as f64,
+        roughness,
+    }
 }
 
 #[cfg(test)]

@@ -50,7 +50,10 @@ impl Default for TrajectoryConfig {
 fn free_point(scene: &Scene, rng: &mut SplitMix64) -> [f64; 2] {
     if let Some(g) = &scene.free_grid {
         let cells = g.free_cells();
-        let mut last = [0.5 * (g.x0 * 2.0 + g.nx as f64 * g.cell), 0.5 * (g.y0 * 2.0 + g.ny as f64 * g.cell)];
+        let mut last = [
+            0.5 * (g.x0 * 2.0 + g.nx as f64 * g.cell),
+            0.5 * (g.y0 * 2.0 + g.ny as f64 * g.cell),
+        ];
         if cells.is_empty() {
             return last;
         }
@@ -144,7 +147,9 @@ fn waypoints(scene: &Scene, length: f64, cfg: &TrajectoryConfig, rng: &mut Split
         if dist < 0.8 || dist > 4.0 || !scene.is_free(cand[0], cand[1], 0.4, 0.3) {
             continue;
         }
-        let (Some(ra), Some(rb)) = (scene.rect_at(cur[0], cur[1], 0.0), scene.rect_at(cand[0], cand[1], 0.0)) else { continue };
+        let (Some(ra), Some(rb)) = (scene.rect_at(cur[0], cur[1], 0.0), scene.rect_at(cand[0], cand[1], 0.0)) else {
+            continue;
+        };
         let mut chain: Vec<([f64; 2], bool)> = Vec::new();
         if ra != rb {
             for ci in route(scene, ra, rb) {
@@ -199,7 +204,11 @@ fn look_target(scene: &Scene, from: V3, rng: &mut SplitMix64) -> Option<V3> {
     }
     for f in &scene.footprints {
         if f.height > 0.0 {
-            cands.push(V3::new(0.5 * (f.min[0] + f.max[0]), 0.5 * (f.min[1] + f.max[1]), f.height.min(1.6) * 0.8));
+            cands.push(V3::new(
+                0.5 * (f.min[0] + f.max[0]),
+                0.5 * (f.min[1] + f.max[1]),
+                f.height.min(1.6) * 0.8,
+            ));
         }
     }
     for r in &scene.rects {
@@ -258,7 +267,12 @@ fn spline(pts: &[V3], seg: usize, u: f64) -> V3 {
 }
 
 /// Camera poses `T_world_cam` for `n_frames` consecutive frames of a hand-held scan of `scene`.
-pub fn camera_path(scene: &Scene, n_frames: usize, cfg: &TrajectoryConfig, rng: &mut SplitMix64) -> Vec<Isometry3<f64>> {
+pub fn camera_path(
+    scene: &Scene,
+    n_frames: usize,
+    cfg: &TrajectoryConfig,
+    rng: &mut SplitMix64,
+) -> Vec<Isometry3<f64>> {
     let speed = rng.range(cfg.speed_min, cfg.speed_max);
     let height = rng.range(cfg.height_min, cfg.height_max);
     let duration = n_frames as f64 / cfg.fps;
@@ -269,9 +283,17 @@ pub fn camera_path(scene: &Scene, n_frames: usize, cfg: &TrajectoryConfig, rng: 
     let mut look: Vec<V3> = Vec::with_capacity(pos.len());
     let mut prev_yaw: Option<f64> = None;
     for k in 0..pos.len() {
-        let next = if k + 1 < pos.len() { pos[k + 1] } else { pos[k] * 2.0 - pos[k - 1] };
+        let next = if k + 1 < pos.len() {
+            pos[k + 1]
+        } else {
+            pos[k] * 2.0 - pos[k - 1]
+        };
         let dir = next - pos[k];
-        let travel = if dir.x.hypot(dir.y) < 1e-6 { prev_yaw.unwrap_or(0.0) } else { dir.y.atan2(dir.x) };
+        let travel = if dir.x.hypot(dir.y) < 1e-6 {
+            prev_yaw.unwrap_or(0.0)
+        } else {
+            dir.y.atan2(dir.x)
+        };
         let (mut yaw, dist, dz) = if wps[k].1 {
             (travel, 2.0, -0.2)
         } else if let Some(t) = look_target(scene, pos[k], rng) {
@@ -279,7 +301,11 @@ pub fn camera_path(scene: &Scene, n_frames: usize, cfg: &TrajectoryConfig, rng: 
             let d = t - pos[k];
             (d.y.atan2(d.x), d.x.hypot(d.y), t.z - height)
         } else {
-            (travel + rng.range(-1.4, 1.4), rng.range(1.5, 3.0), rng.range(0.2, 1.3) - height)
+            (
+                travel + rng.range(-1.4, 1.4),
+                rng.range(1.5, 3.0),
+                rng.range(0.2, 1.3) - height,
+            )
         };
         if let Some(p) = prev_yaw {
             yaw = p + (yaw - p + std::f64::consts::PI).rem_euclid(TAU) - std::f64::consts::PI;
@@ -305,7 +331,9 @@ pub fn camera_path(scene: &Scene, n_frames: usize, cfg: &TrajectoryConfig, rng: 
     }
     let total = acc;
     // Slowly varying speed (always positive) and hand shake: sums of sines with random phases.
-    let mut sines = |n: usize, f_lo: f64, f_hi: f64| -> Vec<(f64, f64)> { (0..n).map(|_| (rng.range(f_lo, f_hi), rng.range(0.0, TAU))).collect() };
+    let mut sines = |n: usize, f_lo: f64, f_hi: f64| -> Vec<(f64, f64)> {
+        (0..n).map(|_| (rng.range(f_lo, f_hi), rng.range(0.0, TAU))).collect()
+    };
     let speed_w = sines(2, 0.05, 0.2);
     let shake: Vec<Vec<(f64, f64)>> = (0..6).map(|_| sines(3, 0.3, 1.5)).collect();
     let roll_w = sines(2, 0.05, 0.25);
@@ -325,7 +353,11 @@ pub fn camera_path(scene: &Scene, n_frames: usize, cfg: &TrajectoryConfig, rng: 
         let (s0, seg0, u0) = table[cursor];
         let (seg, u) = if cursor + 1 < table.len() {
             let (s1, seg1, u1) = table[cursor + 1];
-            let a = if s1 > s0 { ((s - s0) / (s1 - s0)).clamp(0.0, 1.0) } else { 0.0 };
+            let a = if s1 > s0 {
+                ((s - s0) / (s1 - s0)).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
             // The last entry of a segment (u = 1) is the first point of the next one (u = 0).
             let (seg0, u0) = if seg1 != seg0 { (seg1, 0.0) } else { (seg0, u0) };
             (seg0, u0 + a * (u1 - u0))
@@ -352,7 +384,8 @@ pub fn camera_path(scene: &Scene, n_frames: usize, cfg: &TrajectoryConfig, rng: 
         for a in 0..3 {
             p[a] += cfg.shake_m * wave(&shake[a], t);
         }
-        let pitch = view.y.clamp(-55f64.to_radians(), 25f64.to_radians()) + cfg.shake_deg.to_radians() * wave(&shake[3], t);
+        let pitch =
+            view.y.clamp(-55f64.to_radians(), 25f64.to_radians()) + cfg.shake_deg.to_radians() * wave(&shake[3], t);
         let mut yaw = view.x;
         yaw += cfg.shake_deg.to_radians() * wave(&shake[4], t);
         let fwd = V3::new(pitch.cos() * yaw.cos(), pitch.cos() * yaw.sin(), pitch.sin());
@@ -362,7 +395,10 @@ pub fn camera_path(scene: &Scene, n_frames: usize, cfg: &TrajectoryConfig, rng: 
         let r0 = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, fwd]));
         let roll = cfg.roll_deg.to_radians() * wave(&roll_w, t) + 0.3 * cfg.shake_deg.to_radians() * wave(&shake[5], t);
         let r = r0 * Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), roll);
-        poses.push(Isometry3::from_parts(Translation3::from(p), UnitQuaternion::from_rotation_matrix(&r)));
+        poses.push(Isometry3::from_parts(
+            Translation3::from(p),
+            UnitQuaternion::from_rotation_matrix(&r),
+        ));
     }
     poses
 }
@@ -388,7 +424,10 @@ mod tests {
             }
             for p in &poses {
                 let t = p.translation.vector;
-                assert!(scene.rect_at(t.x, t.y, -0.05).is_some(), "seed {seed}: camera off the plan at {t:?}");
+                assert!(
+                    scene.rect_at(t.x, t.y, -0.05).is_some(),
+                    "seed {seed}: camera off the plan at {t:?}"
+                );
                 // Never inside geometry: count poses strictly inside some primitive's bounding box.
                 let in_box = scene.bvh.prims.iter().any(|q| {
                     let b = q.aabb();

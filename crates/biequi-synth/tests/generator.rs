@@ -12,7 +12,14 @@ use std::sync::OnceLock;
 
 /// A quick configuration: 8 coarser fragments per scene.
 fn small(seed: u64, scenes: usize) -> SynthConfig {
-    let mut cfg = SynthConfig { seed, num_scenes: scenes, fragments_per_scene: 8, frame_stride: 10, voxel_size: 0.012, ..Default::default() };
+    let mut cfg = SynthConfig {
+        seed,
+        num_scenes: scenes,
+        fragments_per_scene: 8,
+        frame_stride: 10,
+        voxel_size: 0.012,
+        ..Default::default()
+    };
     cfg.camera.pixel_stride = 3;
     cfg
 }
@@ -33,7 +40,10 @@ fn read_log(path: &Path) -> BTreeMap<(usize, usize), Matrix4<f64>> {
         let h: Vec<usize> = rec[0].split('\t').map(|x| x.parse().unwrap()).collect();
         assert_eq!(h.len(), 3);
         assert!(h[0] < h[1]);
-        let v: Vec<f64> = rec[1..].iter().flat_map(|l| l.split(' ').map(|x| x.parse::<f64>().unwrap())).collect();
+        let v: Vec<f64> = rec[1..]
+            .iter()
+            .flat_map(|l| l.split(' ').map(|x| x.parse::<f64>().unwrap()))
+            .collect();
         out.insert((h[0], h[1]), Matrix4::from_row_slice(&v));
     }
     out
@@ -58,7 +68,10 @@ fn read_info(path: &Path) -> BTreeMap<(usize, usize), Matrix6<f64>> {
         .chunks(7)
         .map(|rec| {
             let h: Vec<usize> = rec[0].split('\t').map(|x| x.parse().unwrap()).collect();
-            let v: Vec<f64> = rec[1..].iter().flat_map(|l| l.split('\t').map(|x| x.parse::<f64>().unwrap())).collect();
+            let v: Vec<f64> = rec[1..]
+                .iter()
+                .flat_map(|l| l.split('\t').map(|x| x.parse::<f64>().unwrap()))
+                .collect();
             ((h[0], h[1]), Matrix6::from_row_slice(&v))
         })
         .collect()
@@ -70,7 +83,10 @@ fn apply(t: &Matrix4<f64>, p: &[f32; 3]) -> Vector3<f64> {
 
 /// Exact overlap without any grid: reference points sorted by x, each query scans the x-window ±r.
 fn overlap_sorted(reference: &[[f32; 3]], src: &[[f32; 3]], t: &Matrix4<f64>, r: f64) -> f64 {
-    let mut refs: Vec<[f64; 3]> = reference.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect();
+    let mut refs: Vec<[f64; 3]> = reference
+        .iter()
+        .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
+        .collect();
     refs.sort_by(|a, b| a[0].partial_cmp(&b[0]).unwrap());
     let xs: Vec<f64> = refs.iter().map(|p| p[0]).collect();
     let hits = src
@@ -78,7 +94,10 @@ fn overlap_sorted(reference: &[[f32; 3]], src: &[[f32; 3]], t: &Matrix4<f64>, r:
         .filter(|p| {
             let q = apply(t, p);
             let start = xs.partition_point(|&x| x < q.x - r);
-            refs[start..].iter().take_while(|a| a[0] <= q.x + r).any(|a| (a[0] - q.x).powi(2) + (a[1] - q.y).powi(2) + (a[2] - q.z).powi(2) <= r * r)
+            refs[start..]
+                .iter()
+                .take_while(|a| a[0] <= q.x + r)
+                .any(|a| (a[0] - q.x).powi(2) + (a[1] - q.y).powi(2) + (a[2] - q.z).powi(2) <= r * r)
         })
         .count();
     hits as f64 / src.len() as f64
@@ -103,7 +122,8 @@ fn shared() -> &'static Shared {
 #[test]
 fn layout_and_metadata() {
     let s = shared();
-    let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(s.dir.join("metadata.json")).unwrap()).unwrap();
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(s.dir.join("metadata.json")).unwrap()).unwrap();
     assert_eq!(meta["generator"], biequi_synth::GENERATOR_VERSION);
     assert_eq!(meta["scenes"].as_array().unwrap().len(), 2);
     let cfg_back: SynthConfig = serde_json::from_value(meta["config"].clone()).unwrap();
@@ -143,8 +163,9 @@ fn overlaps_agree_with_independent_computation() {
     let mut checked = 0;
     for k in 0..2 {
         let name = biequi_synth::dataset::scene_name(s.cfg.seed + k);
-        let frags: Vec<Vec<[f32; 3]>> =
-            (0..8).map(|i| read_ply(&s.dir.join(format!("fragments/{name}/cloud_bin_{i}.ply"))).unwrap()).collect();
+        let frags: Vec<Vec<[f32; 3]>> = (0..8)
+            .map(|i| read_ply(&s.dir.join(format!("fragments/{name}/cloud_bin_{i}.ply"))).unwrap())
+            .collect();
         let mut listed = BTreeMap::new();
         for (b, lo, hi) in [("3DMatch", 0.3, 1.0), ("3DLoMatch", 0.1, 0.3)] {
             let d = s.dir.join(format!("benchmarks/{b}/{name}"));
@@ -208,7 +229,10 @@ fn ground_truth_puts_points_on_the_seen_surface() {
                     continue;
                 }
                 let dist = q.norm();
-                let ray = Ray { o: pose_i.translation.vector, d: pose_i.rotation * (q / dist) };
+                let ray = Ray {
+                    o: pose_i.translation.vector,
+                    d: pose_i.rotation * (q / dist),
+                };
                 let t_hit = scene.bvh.intersect(&ray, 1e-6, 100.0).map_or(f64::INFINITY, |h| h.t);
                 seen += 1;
                 if (t_hit - dist).abs() < 0.002 {
@@ -222,8 +246,14 @@ fn ground_truth_puts_points_on_the_seen_surface() {
             }
             n_pairs += 1;
             let (on_f, front_f) = (on as f64 / seen as f64, front as f64 / seen as f64);
-            assert!(on_f > 0.5, "{i}-{j}: only {on_f:.3} of the mapped points are on the surface");
-            assert!(front_f < 0.02, "{i}-{j}: {front_f:.3} of the mapped points float in free space");
+            assert!(
+                on_f > 0.5,
+                "{i}-{j}: only {on_f:.3} of the mapped points are on the surface"
+            );
+            assert!(
+                front_f < 0.02,
+                "{i}-{j}: {front_f:.3} of the mapped points float in free space"
+            );
         }
     }
     assert!(n_pairs >= 5, "only {n_pairs} pairs checked");
@@ -259,7 +289,9 @@ fn noisy_fragments_coincide_under_ground_truth() {
                         return None;
                     }
                     let c = nb.iter().sum::<Vector3<f64>>() / nb.len() as f64;
-                    let cov = nb.iter().fold(nalgebra::Matrix3::zeros(), |m, p| m + (p - c) * (p - c).transpose());
+                    let cov = nb
+                        .iter()
+                        .fold(nalgebra::Matrix3::zeros(), |m, p| m + (p - c) * (p - c).transpose());
                     let e = nalgebra::SymmetricEigen::new(cov);
                     let k = e.eigenvalues.imin();
                     Some(e.eigenvectors.column(k).dot(&(q - c)).abs())
@@ -272,7 +304,11 @@ fn noisy_fragments_coincide_under_ground_truth() {
         let (bad, _) = median_nn(&(rot1 * t));
         assert!(good < 0.003, "{i}-{j}: median distance {good} over {n} points");
         assert!(bad > 2.0 * good, "{i}-{j}: a 1° error is not visible ({bad} vs {good})");
-        println!("{i}-{j}: median point-to-plane {:.2} mm under gt.log, {:.2} mm with a 1° error", good * 1e3, bad * 1e3);
+        println!(
+            "{i}-{j}: median point-to-plane {:.2} mm under gt.log, {:.2} mm with a 1° error",
+            good * 1e3,
+            bad * 1e3
+        );
     }
 }
 
@@ -355,14 +391,33 @@ fn compare_with_real_3dmatch_fragments() {
         let pts = read_ply(&real_dir.join(format!("cloud_bin_{k}.ply"))).unwrap();
         real.push(cloud_stats(&pts));
     }
-    let cfg = SynthConfig { fragments_per_scene: 4, ..Default::default() };
+    let cfg = SynthConfig {
+        fragments_per_scene: 4,
+        ..Default::default()
+    };
     let data = generate_scene_data(&cfg, TEST_SEEDS.start);
     let synth: Vec<_> = data.fragments.iter().map(|f| cloud_stats(&f.points)).collect();
-    println!("{:<10} {:>8} {:>10} {:>8} {:>8} {:>10}", "", "points", "NN (mm)", "planes", "extent", "rough (mm)");
-    for (name, s) in real.iter().map(|s| ("real", s)).chain(synth.iter().map(|s| ("synthetic", s))) {
-        println!("{name:<10} {:>8} {:>10.1} {:>8.2} {:>8.2} {:>10.1}", s.points, s.mean_nn * 1e3, s.plane_share, s.extent, s.roughness * 1e3);
+    println!(
+        "{:<10} {:>8} {:>10} {:>8} {:>8} {:>10}",
+        "", "points", "NN (mm)", "planes", "extent", "rough (mm)"
+    );
+    for (name, s) in real
+        .iter()
+        .map(|s| ("real", s))
+        .chain(synth.iter().map(|s| ("synthetic", s)))
+    {
+        println!(
+            "{name:<10} {:>8} {:>10.1} {:>8.2} {:>8.2} {:>10.1}",
+            s.points,
+            s.mean_nn * 1e3,
+            s.plane_share,
+            s.extent,
+            s.roughness * 1e3
+        );
     }
-    let mean = |v: &[biequi_synth::stats::CloudStats], f: fn(&biequi_synth::stats::CloudStats) -> f64| v.iter().map(f).sum::<f64>() / v.len() as f64;
+    let mean = |v: &[biequi_synth::stats::CloudStats], f: fn(&biequi_synth::stats::CloudStats) -> f64| {
+        v.iter().map(f).sum::<f64>() / v.len() as f64
+    };
     // Same kind of data: room-scale extent, mostly planar, millimetre-level surfaces.
     let (re, se) = (mean(&real, |s| s.extent), mean(&synth, |s| s.extent));
     assert!(se > 0.5 * re && se < 2.5 * re, "extent {se} vs real {re}");

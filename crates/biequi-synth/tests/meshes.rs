@@ -24,7 +24,14 @@ fn library() -> Option<&'static AssetLibrary> {
 }
 
 fn small() -> SynthConfig {
-    let mut cfg = SynthConfig { fragments_per_scene: 6, frame_stride: 10, voxel_size: 0.012, mesh_furniture_share: 0.8, mesh_prop_share: 0.5, ..Default::default() };
+    let mut cfg = SynthConfig {
+        fragments_per_scene: 6,
+        frame_stride: 10,
+        voxel_size: 0.012,
+        mesh_furniture_share: 0.8,
+        mesh_prop_share: 0.5,
+        ..Default::default()
+    };
     cfg.camera.pixel_stride = 3;
     cfg
 }
@@ -44,7 +51,11 @@ fn library_loads_furniture_and_props() {
 #[test]
 fn mesh_scenes_are_deterministic_and_keep_the_camera_out_of_furniture() {
     let Some(lib) = library() else { return };
-    let mix = MeshMix { lib, furniture_share: 0.8, prop_share: 0.5 };
+    let mix = MeshMix {
+        lib,
+        furniture_share: 0.8,
+        prop_share: 0.5,
+    };
     let mut with_meshes = 0;
     for seed in 0..6 {
         let a = generate_scene_with(TEST_SEEDS.start + seed, Some(mix));
@@ -53,7 +64,10 @@ fn mesh_scenes_are_deterministic_and_keep_the_camera_out_of_furniture() {
         assert_eq!(a.meshes_used, b.meshes_used);
         with_meshes += (!a.meshes_used.is_empty()) as usize;
         // Without a library the scene is the primitives-only one.
-        assert_eq!(generate_scene_with(TEST_SEEDS.start + seed, None).bvh.prims, biequi_synth::scene::generate_scene(TEST_SEEDS.start + seed).bvh.prims);
+        assert_eq!(
+            generate_scene_with(TEST_SEEDS.start + seed, None).bvh.prims,
+            biequi_synth::scene::generate_scene(TEST_SEEDS.start + seed).bvh.prims
+        );
         let mut rng = biequi_synth::rng::SplitMix64::new(seed);
         let poses = biequi_synth::trajectory::camera_path(&a, 400, &Default::default(), &mut rng);
         // The camera never enters a piece of furniture's footprint below its top (meshes included).
@@ -74,12 +88,22 @@ fn mesh_scenes_are_deterministic_and_keep_the_camera_out_of_furniture() {
 fn mesh_surface_points_coincide_under_ground_truth() {
     let Some(lib) = library() else { return };
     let mut cfg = small();
-    cfg.camera = CameraConfig { pixel_stride: 3, ..CameraConfig::default().noise_free() };
+    cfg.camera = CameraConfig {
+        pixel_stride: 3,
+        ..CameraConfig::default().noise_free()
+    };
     cfg.fusion_drift_m = 0.0;
     cfg.fusion_drift_deg = 0.0;
     let seed = TEST_SEEDS.start + 3;
     let data = generate_scene_data_with(&cfg, seed, Some(lib));
-    let scene = generate_scene_with(seed, Some(MeshMix { lib, furniture_share: cfg.mesh_furniture_share, prop_share: cfg.mesh_prop_share }));
+    let scene = generate_scene_with(
+        seed,
+        Some(MeshMix {
+            lib,
+            furniture_share: cfg.mesh_furniture_share,
+            prop_share: cfg.mesh_prop_share,
+        }),
+    );
     let (mut on_mesh, mut off_mesh) = (0usize, 0usize);
     for p in &data.pairs {
         let pose_i = data.fragments[p.i].pose;
@@ -89,8 +113,13 @@ fn mesh_surface_points_coincide_under_ground_truth() {
                 continue;
             }
             let d = x.norm();
-            let ray = Ray { o: pose_i.translation.vector, d: pose_i.rotation * (x / d) };
-            let Some(h) = scene.bvh.intersect(&ray, 1e-6, 100.0) else { continue };
+            let ray = Ray {
+                o: pose_i.translation.vector,
+                d: pose_i.rotation * (x / d),
+            };
+            let Some(h) = scene.bvh.intersect(&ray, 1e-6, 100.0) else {
+                continue;
+            };
             if !matches!(scene.bvh.prims[h.prim as usize].shape, Shape::Triangle { .. }) {
                 continue;
             }
@@ -106,7 +135,10 @@ fn mesh_surface_points_coincide_under_ground_truth() {
         }
     }
     assert!(on_mesh >= 500, "only {on_mesh} mesh points checked");
-    assert!((off_mesh as f64) < 0.05 * on_mesh as f64, "{off_mesh} off the mesh surface vs {on_mesh} on it");
+    assert!(
+        (off_mesh as f64) < 0.05 * on_mesh as f64,
+        "{off_mesh} off the mesh surface vs {on_mesh} on it"
+    );
 }
 
 #[test]
@@ -153,15 +185,25 @@ fn whole_rooms_have_free_floor_and_exact_ground_truth() {
         let scene = biequi_synth::scene::room_scene(k as u64, lib, mi);
         let grid = scene.free_grid.as_ref().unwrap();
         let free = grid.free.iter().filter(|&&f| f).count();
-        assert!(free as f64 * 0.01 > 4.0, "{}: only {free} free cells", lib.meshes[mi].path);
+        assert!(
+            free as f64 * 0.01 > 4.0,
+            "{}: only {free} free cells",
+            lib.meshes[mi].path
+        );
         let mut rng = biequi_synth::rng::SplitMix64::new(k as u64);
         let poses = biequi_synth::trajectory::camera_path(&scene, 300, &Default::default(), &mut rng);
-        let off = poses.iter().filter(|p| !grid.is_free(p.translation.vector.x, p.translation.vector.y, 0.0)).count();
+        let off = poses
+            .iter()
+            .filter(|p| !grid.is_free(p.translation.vector.x, p.translation.vector.y, 0.0))
+            .count();
         assert!(off <= 3, "{}: {off}/300 poses off the free floor", lib.meshes[mi].path);
     }
     // Ground truth on one room, noise-free.
     let mut cfg = small();
-    cfg.camera = CameraConfig { pixel_stride: 3, ..CameraConfig::default().noise_free() };
+    cfg.camera = CameraConfig {
+        pixel_stride: 3,
+        ..CameraConfig::default().noise_free()
+    };
     cfg.fusion_drift_m = 0.0;
     cfg.fusion_drift_deg = 0.0;
     cfg.mesh_room_share = 1.0;
@@ -179,7 +221,10 @@ fn whole_rooms_have_free_floor_and_exact_ground_truth() {
                 continue;
             }
             let d = x.norm();
-            let ray = Ray { o: pose_i.translation.vector, d: pose_i.rotation * (x / d) };
+            let ray = Ray {
+                o: pose_i.translation.vector,
+                d: pose_i.rotation * (x / d),
+            };
             let t = scene.bvh.intersect(&ray, 1e-6, 100.0).map_or(f64::INFINITY, |h| h.t);
             if (t - d).abs() < 0.003 {
                 on += 1;
@@ -189,5 +234,9 @@ fn whole_rooms_have_free_floor_and_exact_ground_truth() {
         }
     }
     assert!(on >= 500, "{}: only {on} points on the surface", data.source);
-    assert!((front as f64) < 0.02 * on as f64, "{}: {front} points in free space vs {on} on the surface", data.source);
+    assert!(
+        (front as f64) < 0.02 * on as f64,
+        "{}: {front} points in free space vs {on} on the surface",
+        data.source
+    );
 }

@@ -43,7 +43,8 @@ fn parse() -> Result<(SynthConfig, Option<PathBuf>, usize, bool), String> {
                 std::process::exit(0);
             }
             "--print-config" => print = true,
-            "--out" | "--split" | "--seed" | "--scenes" | "--fragments" | "--voxel" | "--threads" | "--config" | "--assets" | "--mesh-share" => {
+            "--out" | "--split" | "--seed" | "--scenes" | "--fragments" | "--voxel" | "--threads" | "--config"
+            | "--assets" | "--mesh-share" => {
                 let v = args.next().ok_or_else(|| format!("{a} needs a value"))?;
                 flags.push((a, v));
             }
@@ -55,7 +56,8 @@ fn parse() -> Result<(SynthConfig, Option<PathBuf>, usize, bool), String> {
         let text = std::fs::read_to_string(f).map_err(|e| format!("{f}: {e}"))?;
         cfg = serde_json::from_str(&text).map_err(|e| format!("{f}: {e}"))?;
     }
-    let num = |k: &str, v: &str| -> Result<u64, String> { v.parse::<u64>().map_err(|_| format!("{k}: not a number: {v}")) };
+    let num =
+        |k: &str, v: &str| -> Result<u64, String> { v.parse::<u64>().map_err(|_| format!("{k}: not a number: {v}")) };
     for (k, v) in &flags {
         match k.as_str() {
             "--out" => out = Some(PathBuf::from(v)),
@@ -77,11 +79,16 @@ fn parse() -> Result<(SynthConfig, Option<PathBuf>, usize, bool), String> {
                 if d.join("catalog.tsv").is_file() {
                     cfg.assets_dir = Some(d);
                 } else {
-                    eprintln!("note: no mesh library at {} (no catalog.tsv): primitives only", d.display());
+                    eprintln!(
+                        "note: no mesh library at {} (no catalog.tsv): primitives only",
+                        d.display()
+                    );
                     cfg.assets_dir = None;
                 }
             }
-            "--mesh-share" => cfg.mesh_furniture_share = v.parse().map_err(|_| format!("--mesh-share: not a number: {v}"))?,
+            "--mesh-share" => {
+                cfg.mesh_furniture_share = v.parse().map_err(|_| format!("--mesh-share: not a number: {v}"))?
+            }
             _ => {}
         }
     }
