@@ -112,6 +112,46 @@ fn lse(vals: impl Iterator<Item = f64> + Clone) -> f64 {
     m + vals.map(|v| (v - m).exp()).sum::<f64>().ln()
 }
 
+/// The padded problem of §8 shared by [`sinkhorn`] and its oracle: scores with the dustbin row and
+/// column (float64, `(m+1) × (n+1)`), the log marginals and `norm = −ln(m+n)`.
+struct Transport {
+    zz: Vec<f64>,
+    log_mu: Vec<f64>,
+    log_nu: Vec<f64>,
+    norm: f64,
+}
+
+impl Transport {
+    fn new(z: &[f32], m: usize, n: usize, alpha: f32) -> Self {
+        let nc = n + 1;
+        let mut zz = vec![alpha as f64; (m + 1) * nc];
+        for a in 0..m {
+            for b in 0..n {
+                zz[a * nc + b] = z[a * n + b] as f64;
+            }
+        }
+        let norm = -((m + n) as f64).ln();
+        let mut log_mu = vec![norm; m + 1];
+        log_mu[m] = (n as f64).ln() + norm;
+        let mut log_nu = vec![norm; nc];
+        log_nu[n] = (m as f64).ln() + norm;
+        Transport {
+            zz,
+            log_mu,
+            log_nu,
+            norm,
+        }
+    }
+}
+
+/// `log P = Z + u + v − norm`, as float32.
+fn log_assignment(zz: &[f64], u: &[f64], v: &[f64], norm: f64) -> Vec<f32> {
+    let nc = v.len();
+    (0..zz.len())
+        .map(|i| (zz[i] + u[i / nc] + v[i % nc] - norm) as f32)
+        .collect()
+}
+
 /// Log-domain Sinkhorn with a dustbin (§8) on scores `z (m, n)`; returns `log P ((m+1), (n+1))`.
 ///
 /// Evaluated in float64. Each log-sum-exp `LSE_j(Z_ij + v_j)` is computed as
@@ -120,17 +160,12 @@ fn lse(vals: impl Iterator<Item = f64> + Clone) -> f64 {
 /// (< 1e-200) is recomputed with the plain log-sum-exp, so the result never loses a dominant term.
 pub fn sinkhorn(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec<f32> {
     let (mr, nc) = (m + 1, n + 1);
-    let mut zz = vec![alpha as f64; mr * nc];
-    for a in 0..m {
-        for b in 0..n {
-            zz[a * nc + b] = z[a * n + b] as f64;
-        }
-    }
-    let norm = -((m + n) as f64).ln();
-    let mut log_mu = vec![norm; mr];
-    log_mu[m] = (n as f64).ln() + norm;
-    let mut log_nu = vec![norm; nc];
-    log_nu[n] = (m as f64).ln() + norm;
+    let Transport {
+        zz,
+        log_mu,
+        log_nu,
+        norm,
+    } = Transport::new(z, m, n, alpha);
     let rmax: Vec<f64> = (0..mr)
         .map(|a| {
             zz[a * nc..(a + 1) * nc]
@@ -184,29 +219,18 @@ pub fn sinkhorn(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec<
             v[b] = log_nu[b] - l;
         }
     }
-    let mut out = vec![0.0f32; mr * nc];
-    for a in 0..mr {
-        for b in 0..nc {
-            out[a * nc + b] = (zz[a * nc + b] + u[a] + v[b] - norm) as f32;
-        }
-    }
-    out
+    log_assignment(&zz, &u, &v, norm)
 }
 
 /// The literal float64 log-domain Sinkhorn of §8: the oracle of [`sinkhorn`].
 pub fn sinkhorn_naive(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec<f32> {
     let (mr, nc) = (m + 1, n + 1);
-    let mut zz = vec![alpha as f64; mr * nc];
-    for a in 0..m {
-        for b in 0..n {
-            zz[a * nc + b] = z[a * n + b] as f64;
-        }
-    }
-    let norm = -((m + n) as f64).ln();
-    let mut log_mu = vec![norm; mr];
-    log_mu[m] = (n as f64).ln() + norm;
-    let mut log_nu = vec![norm; nc];
-    log_nu[n] = (m as f64).ln() + norm;
+    let Transport {
+        zz,
+        log_mu,
+        log_nu,
+        norm,
+    } = Transport::new(z, m, n, alpha);
     let (mut u, mut v) = (vec![0.0; mr], vec![0.0; nc]);
     for _ in 0..iters {
         for a in 0..mr {
@@ -216,9 +240,7 @@ pub fn sinkhorn_naive(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -
             v[b] = log_nu[b] - lse((0..mr).map(|a| zz[a * nc + b] + u[a]));
         }
     }
-    (0..mr * nc)
-        .map(|i| (zz[i] + u[i / nc] + v[i % nc] - norm) as f32)
-        .collect()
+    log_assignment(&zz, &u, &v, norm)
 }
 
 /// Mutual top-k of §8 on `c (m, n)`: entries among the `k` largest of their row (ties: smaller column)
