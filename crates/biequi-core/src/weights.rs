@@ -252,26 +252,7 @@ impl ModelWeights {
         meta.insert("format_version".into(), "1".into());
         meta.insert("architecture".into(), "biequiformer".into());
         meta.insert("config".into(), config.to_json());
-        let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
-            .iter()
-            .map(|(k, t)| {
-                (
-                    k.clone(),
-                    t.shape.clone(),
-                    t.data.iter().flat_map(|x| x.to_le_bytes()).collect(),
-                )
-            })
-            .collect();
-        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
-            .iter()
-            .map(|(k, s, b)| {
-                (
-                    k.clone(),
-                    safetensors::tensor::TensorView::new(Dtype::F32, s.clone(), b).expect("consistent"),
-                )
-            })
-            .collect();
-        safetensors::serialize(views, Some(meta)).expect("serialise")
+        ModelWeights::serialize_raw(tensors, meta)
     }
 
     /// Names of all tensors in a store that were requested, sorted (for tables and tests).
