@@ -4,6 +4,9 @@ mod common;
 
 use std::collections::HashMap;
 
+use safetensors::tensor::TensorView;
+use safetensors::Dtype;
+
 use biequi::{
     Cloud, Degeneracy, Error, ModelConfig, ModelWeights, RegisterOptions, Registrar, SplitMix64, WeightsError,
 };
@@ -276,6 +279,27 @@ fn bad_weight_files() {
     assert!(
         matches!(err(ModelWeights::serialize_raw(&t5, meta(&cfg))), WeightsError::NonFiniteTensor { name } if name == "fine.gram.bias")
     );
+    // a float64 tensor among float32 ones
+    let f64_bytes: Vec<u8> = t["fine.dustbin"]
+        .data
+        .iter()
+        .flat_map(|&x| f64::from(x).to_le_bytes())
+        .collect();
+    let f32_bytes: Vec<(String, Vec<u8>)> = t
+        .iter()
+        .filter(|(k, _)| k.as_str() != "fine.dustbin")
+        .map(|(k, v)| (k.clone(), v.data.iter().flat_map(|x| x.to_le_bytes()).collect()))
+        .collect();
+    let mut views: Vec<(String, TensorView<'_>)> = f32_bytes
+        .iter()
+        .map(|(k, b)| (k.clone(), TensorView::new(Dtype::F32, t[k].shape.clone(), b).unwrap()))
+        .collect();
+    views.push((
+        "fine.dustbin".into(),
+        TensorView::new(Dtype::F64, t["fine.dustbin"].shape.clone(), &f64_bytes).unwrap(),
+    ));
+    assert!(matches!(err(safetensors::serialize(views, Some(meta(&cfg))).unwrap()),
+        WeightsError::Dtype { name, got } if name == "fine.dustbin" && got == "F64"));
     // missing file
     assert!(matches!(
         Registrar::from_file("/nonexistent/model.safetensors"),

@@ -141,6 +141,10 @@ def main(argv=None):
             state["best_rr"] = score
             save_model(model, run / "best.safetensors", name=f"biequi-{args.config}", training=training)
         save_model(model, run / "last.safetensors", name=f"biequi-{args.config}", training=training)
+        # Numbered snapshots let runs with different data be compared at the same step budget.
+        (run / "snapshots").mkdir(exist_ok=True)
+        save_model(model, run / "snapshots" / f"step-{state['step']:06d}.safetensors", name=f"biequi-{args.config}",
+                   training=training)
         log.write(json.dumps(record) + "\n")
         log.flush()
         print(json.dumps(record), file=sys.stderr)

@@ -51,14 +51,16 @@ pub struct CloudTrace {
     pub patches: Vec<Vec<usize>>,
 }
 
-/// Seconds spent per stage (both clouds together).
+/// Wall-clock seconds per stage (both clouds together); the stages add up to `total` less the
+/// caller's overhead.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Timings {
     /// Input checks, centring, scaling.
     pub prepare: f64,
-    /// Equivariant subsampling.
+    /// Equivariant subsampling. The two clouds' pyramids build concurrently; their wall time is split
+    /// between `subsample` and `knn` in proportion to the work each step took.
     pub subsample: f64,
-    /// All k-NN queries.
+    /// All k-NN queries (see `subsample`).
     pub knn: f64,
     /// Encoder + decoder.
     pub backbone: f64,
@@ -135,10 +137,15 @@ impl Model {
         timings: &mut Timings,
     ) -> Result<(Trace, Result<LgrResult>)> {
         let cfg = &self.config;
+        let t = Instant::now();
         let (px, py) = rayon::join(|| self.pyramid(x, Cloud::Reference), || self.pyramid(y, Cloud::Source));
         let (px, py) = (px?, py?);
-        timings.subsample += px.timings.0 + py.timings.0;
-        timings.knn += px.timings.1 + py.timings.1;
+        // The two pyramids build concurrently: split their wall time by each step's share of the work.
+        let wall = t.elapsed().as_secs_f64();
+        let (sub, nn) = (px.timings.0 + py.timings.0, px.timings.1 + py.timings.1);
+        let share = if sub + nn > 0.0 { sub / (sub + nn) } else { 0.5 };
+        timings.subsample += wall * share;
+        timings.knn += wall * (1.0 - share);
         let t = Instant::now();
         let (bx, by) = rayon::join(|| self.backbone.forward(x, &px), || self.backbone.forward(y, &py));
         timings.backbone += t.elapsed().as_secs_f64();
