@@ -11,6 +11,11 @@
 //! by the same yardstick. Mean RR averages success over the 54 poses; Robust RR counts a pair only if it
 //! succeeds in all 54 (the minimum over poses); likewise Mean IR and Robust IR. The canonical pose 0
 //! (no rotation) is always run and gives RR.
+//!
+//! `biequi eval PAIRS.tsv` scores a pair list instead (columns `source`, `reference` and
+//! `T_ref_src_row_major`, paths relative to the file, as in `../shared/data/*/pairs.tsv`): success when the
+//! RMSE of the source points under the estimate against the ground truth is below the threshold
+//! ([`metrics::point_mse`]); the list counts as one scene.
 
 use std::collections::HashMap;
 use std::io::Write as _;
@@ -53,8 +58,9 @@ fn parse_poses(s: &str) -> Result<usize, String> {
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// Dataset root: DIR/fragments/<scene>/cloud_bin_<k>.ply and DIR/benchmarks/<BENCHMARK>/<scene>/{gt.log,gt.info}.
-    #[arg(value_name = "DIR")]
+    /// Dataset root: DIR/fragments/<scene>/cloud_bin_<k>.ply and DIR/benchmarks/<BENCHMARK>/<scene>/{gt.log,gt.info};
+    /// or a pairs.tsv file (columns source, reference, T_ref_src_row_major; paths relative to it).
+    #[arg(value_name = "DIR|PAIRS.tsv")]
     dir: PathBuf,
     /// Which pair list to score.
     #[arg(long, default_value = "3DMatch", value_parser = ["3DMatch", "3DLoMatch"])]
@@ -219,15 +225,26 @@ pub fn overall(scenes: &[Summary]) -> Summary {
     }
 }
 
+/// How a pair's estimate is judged against its ground truth.
+enum Yardstick {
+    /// The official 3DMatch test with the pair's `gt.info` information matrix.
+    Info([[f64; 6]; 6]),
+    /// The RMSE of the source points (pair lists without `gt.info`).
+    PointRmse,
+}
+
 struct Pair {
-    i: usize,
-    j: usize,
+    /// Labels for messages and the CSV: fragment numbers, or file names of a pair list.
+    reference: String,
+    source: String,
+    ref_path: PathBuf,
+    src_path: PathBuf,
     gt: T4,
-    info: [[f64; 6]; 6],
+    yardstick: Yardstick,
 }
 
 /// The scored pairs of one scene (j − i > 1 unless `all`, with a gt.info record).
-fn scene_pairs(bench_dir: &Path, all: bool) -> anyhow::Result<Vec<Pair>> {
+fn scene_pairs(bench_dir: &Path, frag_dir: &Path, all: bool) -> anyhow::Result<Vec<Pair>> {
     let log = biequi_io::benchmark::read_gt_log(bench_dir.join("gt.log"))?;
     let info = biequi_io::benchmark::read_gt_info(bench_dir.join("gt.info"))?;
     let info: HashMap<(usize, usize), [[f64; 6]; 6]> = info.into_iter().map(|r| ((r.i, r.j), r.m)).collect();
@@ -242,10 +259,64 @@ fn scene_pairs(bench_dir: &Path, all: bool) -> anyhow::Result<Vec<Pair>> {
             ))
         })?;
         out.push(Pair {
-            i: r.i,
-            j: r.j,
+            reference: r.i.to_string(),
+            source: r.j.to_string(),
+            ref_path: frag_dir.join(format!("cloud_bin_{}.ply", r.i)),
+            src_path: frag_dir.join(format!("cloud_bin_{}.ply", r.j)),
             gt: r.m,
-            info: m,
+            yardstick: Yardstick::Info(m),
+        });
+    }
+    Ok(out)
+}
+
+/// The pairs of a `pairs.tsv` list.
+fn list_pairs(file: &Path) -> anyhow::Result<Vec<Pair>> {
+    let bad = |what: String| input_error(format!("{}: {what}", file.display()));
+    let text = std::fs::read_to_string(file).map_err(|e| bad(e.to_string()))?;
+    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+    let header: Vec<&str> = lines
+        .next()
+        .ok_or_else(|| bad("empty file".into()))?
+        .split('\t')
+        .collect();
+    let column = |name: &str| {
+        header
+            .iter()
+            .position(|h| h.trim() == name)
+            .ok_or_else(|| bad(format!("no column `{name}` in the header")))
+    };
+    let (cs, cr, ct) = (column("source")?, column("reference")?, column("T_ref_src_row_major")?);
+    let dir = file.parent().unwrap_or(Path::new("."));
+    let mut out = Vec::new();
+    for (n, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split('\t').collect();
+        let field = |c: usize| {
+            f.get(c)
+                .map(|s| s.trim())
+                .ok_or_else(|| bad(format!("row {}: too few columns", n + 1)))
+        };
+        let v: Vec<f64> = field(ct)?
+            .split_whitespace()
+            .map(str::parse)
+            .collect::<Result<_, _>>()
+            .map_err(|e| bad(format!("row {}: T_ref_src_row_major: {e}", n + 1)))?;
+        if v.len() != 16 {
+            return Err(bad(format!(
+                "row {}: T_ref_src_row_major has {} numbers, not 16",
+                n + 1,
+                v.len()
+            )));
+        }
+        let gt: T4 = std::array::from_fn(|r| std::array::from_fn(|c| v[4 * r + c]));
+        let (src, refr) = (field(cs)?, field(cr)?);
+        out.push(Pair {
+            reference: refr.to_string(),
+            source: src.to_string(),
+            ref_path: dir.join(refr),
+            src_path: dir.join(src),
+            gt,
+            yardstick: Yardstick::PointRmse,
         });
     }
     Ok(out)
@@ -267,10 +338,9 @@ fn fmt_num(v: Option<f64>, d: usize) -> String {
     v.map_or("-".into(), |x| format!("{x:.d$}"))
 }
 
-pub fn run(a: EvalArgs) -> anyhow::Result<()> {
-    crate::init_threads(a.model.threads)?;
+/// The scenes of a 3DMatch-layout dataset and their scored pairs (`--scene`, `--limit` applied).
+fn benchmark_scenes(a: &EvalArgs) -> anyhow::Result<Vec<(String, Vec<Pair>)>> {
     let bench_root = a.dir.join("benchmarks").join(&a.benchmark);
-    let frag_root = a.dir.join("fragments");
     let mut scenes: Vec<String> = std::fs::read_dir(&bench_root)
         .map_err(|e| {
             input_error(format!(
@@ -295,19 +365,11 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     if scenes.is_empty() {
         return Err(input_error(format!("{}: no scene with a gt.log", bench_root.display())));
     }
-    let (reg, label) = crate::model::load(a.model.weights.as_deref())?;
-    let model_voxel = reg.config().voxel_size;
-    let scale = a.model.voxel_size.unwrap_or(model_voxel) / model_voxel;
-    let d = Thresholds::default();
-    let rmse = a.rmse_threshold.unwrap_or(d.rmse * scale);
-    let radius = a.inlier_radius.unwrap_or(d.inlier_radius * scale);
-    let opts = crate::register::options(&a.model);
-    let poses = poses(a.poses);
-
-    let mut per_scene: Vec<(String, Vec<Pair>)> = Vec::new();
+    let mut per_scene = Vec::new();
     let mut total = 0;
     for s in &scenes {
-        let mut p = scene_pairs(&bench_root.join(s), a.all_pairs)?;
+        let frag_dir = a.dir.join("fragments").join(s);
+        let mut p = scene_pairs(&bench_root.join(s), &frag_dir, a.all_pairs)?;
         if let Some(l) = a.limit {
             p.truncate(l.saturating_sub(total));
         }
@@ -322,12 +384,50 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         };
         return Err(input_error(format!("{}: no pair to score{hint}", bench_root.display())));
     }
+    Ok(per_scene)
+}
+
+/// A pairs.tsv list as one scene named after the file's folder (`--limit` applied).
+fn pair_list(a: &EvalArgs) -> anyhow::Result<Vec<(String, Vec<Pair>)>> {
+    let mut pairs = list_pairs(&a.dir)?;
+    if let Some(l) = a.limit {
+        pairs.truncate(l);
+    }
+    if pairs.is_empty() {
+        return Err(input_error(format!("{}: no pair to score", a.dir.display())));
+    }
+    let name = a
+        .dir
+        .parent()
+        .and_then(|d| d.file_name())
+        .map_or("pairs".into(), |n| n.to_string_lossy().into_owned());
+    Ok(vec![(name, pairs)])
+}
+
+pub fn run(a: EvalArgs) -> anyhow::Result<()> {
+    crate::init_threads(a.model.threads)?;
+    let per_scene = if a.dir.is_file() {
+        pair_list(&a)?
+    } else {
+        benchmark_scenes(&a)?
+    };
+    let benchmark = if a.dir.is_file() { "pairs" } else { a.benchmark.as_str() };
+    let total: usize = per_scene.iter().map(|(_, p)| p.len()).sum();
+    let (reg, label) = crate::model::load(a.model.weights.as_deref())?;
+    let model_voxel = reg.config().voxel_size;
+    let scale = a.model.voxel_size.unwrap_or(model_voxel) / model_voxel;
+    let d = Thresholds::default();
+    let rmse = a.rmse_threshold.unwrap_or(d.rmse * scale);
+    let radius = a.inlier_radius.unwrap_or(d.inlier_radius * scale);
+    let opts = crate::register::options(&a.model);
+    let poses = poses(a.poses);
+
     let mut csv = match &a.csv {
         Some(f) => {
             let mut w = std::io::BufWriter::new(
                 std::fs::File::create(f).map_err(|e| input_error(format!("{}: {e}", f.display())))?,
             );
-            writeln!(w, "benchmark,scene,i,j,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,seconds,status")?;
+            writeln!(w, "benchmark,scene,reference,source,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,seconds,status")?;
             Some(w)
         }
         None => None,
@@ -341,19 +441,18 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         if pairs.is_empty() {
             continue;
         }
-        let mut cache: HashMap<usize, Vec<[f64; 3]>> = HashMap::new();
+        let mut cache: HashMap<PathBuf, Vec<[f64; 3]>> = HashMap::new();
         let mut outcomes: Vec<Vec<Outcome>> = Vec::new();
         for pair in pairs {
-            for k in [pair.i, pair.j] {
-                if let std::collections::hash_map::Entry::Vacant(e) = cache.entry(k) {
-                    let f = frag_root.join(scene).join(format!("cloud_bin_{k}.ply"));
-                    e.insert(crate::register::read_cloud(&f, true)?);
+            for f in [&pair.ref_path, &pair.src_path] {
+                if !cache.contains_key(f) {
+                    cache.insert(f.clone(), crate::register::read_cloud(f, true)?);
                 }
             }
-            let (x, y) = (&cache[&pair.i], &cache[&pair.j]);
+            let (x, y) = (&cache[&pair.ref_path], &cache[&pair.src_path]);
             let mut row = Vec::with_capacity(poses.len());
             for pose in &poses {
-                pb.set_message(format!("{scene} {}-{} pose {}", pair.i, pair.j, pose.id));
+                pb.set_message(format!("{scene} {}-{} pose {}", pair.reference, pair.source, pose.id));
                 let (rx, ry) = match pose.rotated {
                     "source" => (metrics::rotation([0.0, 0.0, 1.0], 0.0), pose.r),
                     "reference" => (pose.r, metrics::rotation([0.0, 0.0, 1.0], 0.0)),
@@ -365,7 +464,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                     Ok(r) => {
                         // Back to the original frames: x = Rx⁻¹ x', y' = Ry y  ⇒  T = Rx⁻¹ · T' · Ry.
                         let est = metrics::mul(&metrics::inv(&rx), &metrics::mul(&r.t_ref_src, &ry));
-                        let error = metrics::transform_error(&pair.gt, &est, &pair.info);
+                        let error = match &pair.yardstick {
+                            Yardstick::Info(info) => metrics::transform_error(&pair.gt, &est, info),
+                            Yardstick::PointRmse => metrics::point_mse(&pair.gt, &est, y),
+                        };
                         let ir = metrics::inlier_ratio(
                             &pair.gt,
                             r.correspondences.iter().map(|c| (x[c.ref_index], y[c.src_index])),
@@ -393,17 +495,19 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         status: e.to_string(),
                     },
                     Err(e) => {
-                        return Err(e).with_context(|| format!("{scene}: pair {} {}, pose {}", pair.i, pair.j, pose.id))
+                        return Err(e).with_context(|| {
+                            format!("{scene}: pair {} {}, pose {}", pair.reference, pair.source, pose.id)
+                        })
                     }
                 };
                 if let Some(w) = csv.as_mut() {
                     writeln!(
                         w,
                         "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{:.4},{}",
-                        a.benchmark,
+                        benchmark,
                         csv_field(scene),
-                        pair.i,
-                        pair.j,
+                        csv_field(&pair.reference),
+                        csv_field(&pair.source),
                         pose.id,
                         pose.rotated,
                         pose.axis[0],
@@ -434,15 +538,19 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let all = overall(&summaries);
     if a.json {
         let j = serde_json::json!({
-            "benchmark": a.benchmark, "weights": label, "poses": a.poses, "rmse_threshold": rmse,
+            "benchmark": benchmark, "weights": label, "poses": a.poses, "rmse_threshold": rmse,
             "inlier_radius": radius, "scenes": summaries, "overall": all,
         });
         println!("{}", serde_json::to_string_pretty(&j)?);
         return Ok(());
     }
+    let test = if a.dir.is_file() {
+        "point RMSE"
+    } else {
+        "eᵀΣe/Σ₀₀"
+    };
     println!(
-        "{} on {} ({label}); success: eᵀΣe/Σ₀₀ < {rmse}²; IR radius {radius}",
-        a.benchmark,
+        "{benchmark} on {} ({label}); success: {test} < {rmse}²; IR radius {radius}",
         a.dir.display()
     );
     let rot = a.poses > 1;

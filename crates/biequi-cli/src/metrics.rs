@@ -62,6 +62,16 @@ pub fn transform_error(t_gt: &T4, t_est: &T4, info: &[[f64; 6]; 6]) -> f64 {
     (e.transpose() * s * e)[(0, 0)] / info[0][0]
 }
 
+/// Mean squared distance between the source points mapped by the estimate and by the ground truth
+/// (the squared RMSE of the registration), for pair lists without a `gt.info`.
+pub fn point_mse(t_gt: &T4, t_est: &T4, source: &[[f64; 3]]) -> f64 {
+    let d2 = |p: &[f64; 3]| {
+        let (a, b) = (apply(t_gt, p), apply(t_est, p));
+        (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>()
+    };
+    source.iter().map(d2).sum::<f64>() / source.len().max(1) as f64
+}
+
 /// Relative rotation error in degrees: arccos((tr(R_estᵀ R_gt) − 1) / 2).
 pub fn rre_deg(t_gt: &T4, t_est: &T4) -> f64 {
     let (g, e) = (rigid(t_gt), rigid(t_est));

@@ -351,6 +351,65 @@ fn eval_canonical_and_54_poses() {
 }
 
 #[test]
+fn eval_pair_list() {
+    let d = tempfile::tempdir().unwrap();
+    let (_, _, t) = write_pair(d.path());
+    let row = |m: &[[f64; 4]; 4]| {
+        m.iter()
+            .flatten()
+            .map(|v| format!("{v:.17e}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    let mut wrong = t;
+    wrong[0][3] += 1.0; // a ground truth 1 m off: the (correct) estimate must fail the 0.2 m test
+    let list = d.path().join("pairs.tsv");
+    std::fs::write(
+        &list,
+        format!(
+            "pair_id\tsource\treference\tT_ref_src_row_major\na\tsrc.ply\tref.ply\t{}\nb\tsrc.ply\tref.ply\t{}\n",
+            row(&t),
+            row(&wrong)
+        ),
+    )
+    .unwrap();
+    let w = tiny();
+    let csv = d.path().join("out.csv");
+    let o = biequi(&["eval", s(&list), "--weights", s(&w), "--json", "--csv", s(&csv)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["overall"]["pairs"], 2);
+    assert_eq!(j["overall"]["rr"], 0.5);
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    let success: Vec<&str> = rows.lines().skip(1).map(|l| l.split(',').nth(10).unwrap()).collect();
+    assert_eq!(success, ["1", "0"], "{rows}");
+    let error: f64 = rows
+        .lines()
+        .nth(2)
+        .unwrap()
+        .split(',')
+        .nth(11)
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!((error - 1.0).abs() < 1e-3, "point MSE of a 1 m offset is 1 m²: {rows}");
+    std::fs::write(&list, "source\treference\nsrc.ply\tref.ply\n").unwrap();
+    input_error(
+        &biequi(&["eval", s(&list), "--weights", s(&w)]),
+        &["pairs.tsv", "T_ref_src_row_major"],
+    );
+    std::fs::write(
+        &list,
+        "source\treference\tT_ref_src_row_major\nsrc.ply\tref.ply\t1 0 0\n",
+    )
+    .unwrap();
+    input_error(
+        &biequi(&["eval", s(&list), "--weights", s(&w)]),
+        &["row 1", "3 numbers"],
+    );
+}
+
+#[test]
 fn eval_input_errors() {
     let d = tempfile::tempdir().unwrap();
     let w = tiny();
