@@ -2,9 +2,12 @@
 
     pip install open3d-cpu      # and Debian's libusb-1.0-0 for `import open3d`
     python -m biequi_ref.baseline_fpfh DIR [--benchmark 3DMatch] [--voxel 0.05] [--all-pairs]
+    python -m biequi_ref.baseline_fpfh PAIRS.tsv [--voxel 0.0025 --rmse 0.01]
 
 Success is the official 3DMatch test (gt.info: eᵀΣe/Σ₀₀ < 0.2², e = [t; −q_xyz] of T_gt⁻¹·T_est; only pairs with
-j − i > 1 unless --all-pairs); recall is averaged per scene, then over scenes.
+j − i > 1 unless --all-pairs); recall is averaged per scene, then over scenes. A pairs.tsv list (columns source,
+reference, T_ref_src_row_major; paths relative to it) is scored like `biequi eval PAIRS.tsv`: success when the RMSE
+of the source points under the estimate against the ground truth is below --rmse.
 """
 from __future__ import annotations
 
@@ -58,16 +61,42 @@ def fpfh_ransac(src: np.ndarray, ref: np.ndarray, voxel: float) -> np.ndarray:
     return np.asarray(result.transformation)
 
 
+def list_pairs(path: Path):
+    """(source, reference, T_ref_src) per row of a pairs.tsv list."""
+    rows = [l.split("\t") for l in path.read_text().splitlines() if l.strip()]
+    head = [h.strip() for h in rows[0]]
+    cs, cr, ct = head.index("source"), head.index("reference"), head.index("T_ref_src_row_major")
+    return [(path.parent / r[cs].strip(), path.parent / r[cr].strip(),
+             np.array([float(v) for v in r[ct].split()]).reshape(4, 4)) for r in rows[1:]]
+
+
+def point_mse(t_est: np.ndarray, t_gt: np.ndarray, src: np.ndarray) -> float:
+    d = src @ (t_est[:3, :3] - t_gt[:3, :3]).T + (t_est[:3, 3] - t_gt[:3, 3])
+    return float(np.mean(np.sum(d * d, axis=1)))
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("root")
     p.add_argument("--benchmark", default="3DMatch")
     p.add_argument("--voxel", type=float, default=0.05)
     p.add_argument("--all-pairs", action="store_true")
+    p.add_argument("--rmse", type=float, default=0.2, help="success threshold of a pairs.tsv list (input units)")
     args = p.parse_args(argv)
     import open3d as o3d
     o3d.utility.random.seed(0)
     root = Path(args.root)
+    if root.is_file():
+        results = []
+        for src_path, ref_path, t_gt in list_pairs(root):
+            src, ref = read_ply(src_path), read_ply(ref_path)
+            t0 = time.perf_counter()
+            err = point_mse(fpfh_ransac(src, ref, args.voxel), t_gt, src)
+            results.append(err < args.rmse ** 2)
+            print(json.dumps({"pair": [ref_path.name, src_path.name], "rmse": err ** 0.5, "success": results[-1],
+                              "seconds": round(time.perf_counter() - t0, 3)}))
+        print(json.dumps({"pairs": len(results), "registration_recall": float(np.mean(results))}))
+        return
     per_scene = {}
     for scene_dir in sorted((root / "benchmarks" / args.benchmark).iterdir()):
         info = read_gt_info(scene_dir / "gt.info")
