@@ -29,6 +29,13 @@ pub struct SynthArgs {
     /// Worker threads (default: all cores); the output does not depend on it.
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
+    /// Mesh library (catalog.tsv + meshes/, e.g. ../shared/assets): mix catalogue furniture, props and whole
+    /// furnished rooms into the scenes. Without it, or if DIR has no catalog.tsv, primitives only.
+    #[arg(long, value_name = "DIR")]
+    assets: Option<PathBuf>,
+    /// Share of furniture that is a catalogue mesh when --assets is given [default: 0.5].
+    #[arg(long, value_name = "F")]
+    mesh_share: Option<f64>,
     /// JSON configuration (as printed by --print-config); the flags above override it.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
@@ -63,6 +70,17 @@ pub fn run(a: SynthArgs) -> anyhow::Result<()> {
     if let Some(v) = a.voxel {
         cfg.voxel_size = v;
     }
+    if let Some(d) = &a.assets {
+        if d.join("catalog.tsv").is_file() {
+            cfg.assets_dir = Some(d.clone());
+        } else {
+            eprintln!("biequi: no mesh library at {} (no catalog.tsv): primitives only", d.display());
+            cfg.assets_dir = None;
+        }
+    }
+    if let Some(f) = a.mesh_share {
+        cfg.mesh_furniture_share = f;
+    }
     cfg.validate().map_err(|e| input_error(e.to_string()))?;
     if a.print_config {
         println!("{}", serde_json::to_string_pretty(&cfg)?);
@@ -73,11 +91,12 @@ pub fn run(a: SynthArgs) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let s = biequi_synth::generate_dataset(&cfg, &out)?;
     println!(
-        "{} scenes, {} fragments, {} 3DMatch + {} 3DLoMatch pairs in {:.1} s -> {}",
+        "{} scenes, {} fragments, {} 3DMatch + {} 3DLoMatch pairs, {} catalogue meshes, in {:.1} s -> {}",
         s.scenes.len(),
         s.fragments,
         s.pairs_3dmatch,
         s.pairs_3dlomatch,
+        s.assets.len(),
         t0.elapsed().as_secs_f64(),
         out.display()
     );
