@@ -103,8 +103,11 @@ def main(argv=None):
     if not pairs:
         raise SystemExit(f"no pairs under {args.data}/benchmarks")
     val_pairs = list_pairs(args.val_data)[:args.val_pairs] if args.val_data else []
-    cache = FragmentCache(args.data, args.spacing, args.point_limit, run / "fragments")
-    val_cache = (FragmentCache(args.val_data, args.spacing, args.val_point_limit, run / "val_fragments")
+    # Thinned fragments are cached on disk under a name that records how they were thinned.
+    cache = FragmentCache(args.data, args.spacing, args.point_limit,
+                          run / f"fragments-{args.spacing:g}-{args.point_limit}")
+    val_cache = (FragmentCache(args.val_data, args.spacing, args.val_point_limit,
+                               run / f"val_fragments-{args.spacing:g}-{args.val_point_limit}")
                  if args.val_data else None)
 
     torch.manual_seed(args.seed)
