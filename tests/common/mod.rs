@@ -85,8 +85,8 @@ pub fn shared_3dmatch_pairs() -> Vec<(String, Vec<[f64; 3]>, Vec<[f64; 3]>, [[f6
             m[i / 4][i % 4] = t[i];
         }
         match (
-            biequi::io::read_ply(root.join(f[3])),
-            biequi::io::read_ply(root.join(f[2])),
+            biequi_io::read_point_cloud(root.join(f[3])),
+            biequi_io::read_point_cloud(root.join(f[2])),
         ) {
             (Ok(r), Ok(s)) => out.push((f[0].to_string(), r, s, m)),
             (e1, e2) => eprintln!("SKIP pair {}: {:?} {:?}", f[0], e1.err(), e2.err()),

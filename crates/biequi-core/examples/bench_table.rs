@@ -129,8 +129,8 @@ fn main() {
     let frag = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../../shared/data/3dmatch/fragments/7-scenes-redkitchen");
     match (
-        biequi_core::io::read_ply(frag.join("cloud_bin_0.ply")),
-        biequi_core::io::read_ply(frag.join("cloud_bin_6.ply")),
+        biequi_io::read_point_cloud(frag.join("cloud_bin_0.ply")),
+        biequi_io::read_point_cloud(frag.join("cloud_bin_6.ply")),
     ) {
         (Ok(a), Ok(b)) => pairs.push(("3DMatch redkitchen 0←6".into(), a, b)),
         _ => println!("(shared redkitchen pair not found at {}; skipped)", frag.display()),

@@ -8,7 +8,6 @@
 use std::path::{Path, PathBuf};
 
 use biequi_core::geometry::{centroid, subsample_level, visit_order};
-use biequi_core::io::read_ply;
 use rayon::prelude::*;
 
 fn thin(points: &[[f64; 3]], spacing: f64, limit: usize) -> Vec<[f64; 3]> {
@@ -24,26 +23,12 @@ fn thin(points: &[[f64; 3]], spacing: f64, limit: usize) -> Vec<[f64; 3]> {
     kept.into_iter().map(|i| points[i]).collect()
 }
 
-fn write_npy(path: &Path, points: &[[f64; 3]]) -> std::io::Result<()> {
-    let mut header = format!(
-        "{{'descr': '<f8', 'fortran_order': False, 'shape': ({}, 3), }}",
-        points.len()
-    );
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut bytes = b"\x93NUMPY\x01\x00".to_vec();
-    bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    bytes.extend_from_slice(header.as_bytes());
-    for p in points {
-        for v in p {
-            bytes.extend_from_slice(&v.to_le_bytes());
-        }
-    }
+/// Write through a temporary file, so that an interrupted run leaves no half-written `.npy` that a rerun
+/// would skip as done.
+fn write_npy_atomic(path: &Path, points: &[[f64; 3]]) -> std::io::Result<()> {
     std::fs::create_dir_all(path.parent().unwrap())?;
     let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes)?;
+    biequi_io::write_npy(&tmp, points).map_err(std::io::Error::other)?;
     std::fs::rename(tmp, path)
 }
 
@@ -72,8 +57,8 @@ fn main() {
     }
     let t0 = std::time::Instant::now();
     jobs.par_iter().for_each(|(src, dst)| {
-        let pts = read_ply(src).unwrap_or_else(|e| panic!("{}: {e}", src.display()));
-        write_npy(dst, &thin(&pts, spacing, limit)).unwrap();
+        let pts = biequi_io::read_point_cloud(src).unwrap_or_else(|e| panic!("{e}"));
+        write_npy_atomic(dst, &thin(&pts, spacing, limit)).unwrap();
     });
     eprintln!(
         "thinned {} fragments in {:.1} s",

@@ -31,7 +31,6 @@ pub mod backbone;
 pub mod config;
 pub mod error;
 pub mod geometry;
-pub mod io;
 pub mod layers;
 pub mod lgr;
 pub mod matching;

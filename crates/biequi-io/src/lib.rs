@@ -18,10 +18,14 @@
 //! otherwise. Points are returned exactly as stored (non-finite values included; callers decide). Every
 //! error names the file and the problem, e.g. `scan.ply: PLY: truncated after 120 of 18977 vertices`.
 //!
-//! Writers: [`write_ply`] (binary little-endian PLY, float64 x/y/z, optional uchar RGB) and
+//! Triangle meshes: [`read_ply_mesh`] (PLY vertices and faces, polygons split into fans).
+//!
+//! Writers: [`write_ply`] (binary little-endian PLY, float64 x/y/z, optional uchar RGB), [`write_ply_f32`]
+//! (float32 x/y/z only, the 3DMatch fragment layout), [`write_npy`] ((N, 3) float64) and
 //! [`write_transform`] / [`read_transform`] (a 4×4 matrix as 4 text lines).
 //!
-//! The parsers work on bytes too ([`parse_ply`], [`parse_pcd`], [`parse_xyz`], [`parse_npy`]).
+//! The parsers work on bytes too ([`parse_ply`], [`parse_ply_mesh`], [`parse_pcd`], [`parse_xyz`],
+//! [`parse_npy`]).
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -35,7 +39,7 @@ mod xyz;
 
 pub use npy::{parse_npy, write_npy};
 pub use pcd::parse_pcd;
-pub use ply::{parse_ply, write_ply, write_ply_bytes};
+pub use ply::{parse_ply, parse_ply_mesh, read_ply_mesh, write_ply, write_ply_bytes, write_ply_f32, PlyMesh};
 pub use transform::{format_transform, parse_transform, read_transform, write_transform};
 pub use xyz::parse_xyz;
 
@@ -115,6 +119,19 @@ pub enum ParseError {
     /// No x, y and z coordinates.
     #[error("no x/y/z {0}")]
     MissingXyz(&'static str),
+    /// A mesh without a face element or without a list of vertex indices in it.
+    #[error("no face {0}")]
+    MissingFaces(&'static str),
+    /// A face refers to a vertex that does not exist.
+    #[error("face {face}: vertex index {index} out of range for {vertices} vertices")]
+    BadIndex {
+        /// 0-based face number.
+        face: usize,
+        /// The index as stored.
+        index: f64,
+        /// Vertices in the file.
+        vertices: usize,
+    },
     /// A valid file of a variant this reader does not read.
     #[error("unsupported {0}")]
     Unsupported(String),

@@ -1,9 +1,9 @@
-//! PLY: ascii, binary little endian and binary big endian.
+//! PLY: ascii, binary little endian and binary big endian; point clouds and triangle meshes.
 
 use std::io::Write;
 use std::path::Path;
 
-use crate::{IoError, ParseError, Point};
+use crate::{Format, IoError, ParseError, Point};
 
 /// A PLY scalar type.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -70,7 +70,7 @@ impl Scalar {
 #[derive(Debug)]
 enum Property {
     Scalar { name: String, ty: Scalar },
-    List { count: Scalar, item: Scalar },
+    List { name: String, count: Scalar, item: Scalar },
 }
 
 #[derive(Debug)]
@@ -132,11 +132,12 @@ fn parse_header(text: &str) -> Result<(Encoding, Vec<Element>), ParseError> {
                     props: Vec::new(),
                 });
             }
-            ["property", "list", count, item, _name] => {
+            ["property", "list", count, item, name] => {
                 let e = elements
                     .last_mut()
                     .ok_or_else(|| bad("property before any element".into()))?;
                 e.props.push(Property::List {
+                    name: name.to_string(),
                     count: Scalar::parse(count)?,
                     item: Scalar::parse(item)?,
                 });
@@ -158,8 +159,83 @@ fn parse_header(text: &str) -> Result<(Encoding, Vec<Element>), ParseError> {
     Ok((encoding, elements))
 }
 
-/// Parse PLY bytes into vertex positions.
+/// A triangle mesh: vertex positions and triangles (indices into `vertices`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PlyMesh {
+    /// Vertex positions.
+    pub vertices: Vec<Point>,
+    /// Triangles; polygons with more corners are split into fans `[0, k, k + 1]`.
+    pub faces: Vec<[u32; 3]>,
+}
+
+/// Parse PLY bytes into vertex positions (faces and other elements after the vertices are not read).
 pub fn parse_ply(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
+    parse(bytes, false).map(|mesh| mesh.vertices)
+}
+
+/// Parse PLY bytes into a triangle mesh: the `vertex` element's x, y, z and the `face` element's
+/// `vertex_indices` (or `vertex_index`, or its only list property).
+pub fn parse_ply_mesh(bytes: &[u8]) -> Result<PlyMesh, ParseError> {
+    parse(bytes, true)
+}
+
+/// Read a triangle mesh from a PLY file (see [`parse_ply_mesh`]).
+pub fn read_ply_mesh(path: impl AsRef<Path>) -> Result<PlyMesh, IoError> {
+    let path = path.as_ref();
+    let bytes = std::fs::read(path).map_err(|e| IoError::io(path, e))?;
+    parse_ply_mesh(&bytes).map_err(|source| IoError::Parse {
+        path: path.to_path_buf(),
+        format: Format::Ply,
+        source,
+    })
+}
+
+/// What to take from each instance of an element.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Take {
+    /// Nothing: the element lies before one that is read. Holds what its instances are called in errors.
+    Skip(&'static str),
+    /// The scalar properties at these indices, as x, y, z.
+    Xyz([usize; 3]),
+    /// The list property at index `list`: a polygon over `vertices` vertices.
+    Polygon { list: usize, vertices: usize },
+}
+
+impl Take {
+    fn what(self) -> &'static str {
+        match self {
+            Take::Skip(what) => what,
+            Take::Xyz(_) => "vertices",
+            Take::Polygon { .. } => "faces",
+        }
+    }
+}
+
+/// The face element and the index of its vertex-index list.
+fn face_list(elements: &[Element]) -> Result<(usize, usize), ParseError> {
+    let fi = elements
+        .iter()
+        .position(|e| e.name == "face")
+        .ok_or(ParseError::MissingFaces("element"))?;
+    let lists: Vec<(usize, &str)> = elements[fi]
+        .props
+        .iter()
+        .enumerate()
+        .filter_map(|(k, p)| match p {
+            Property::List { name, .. } => Some((k, name.as_str())),
+            Property::Scalar { .. } => None,
+        })
+        .collect();
+    let named = lists
+        .iter()
+        .find(|(_, name)| matches!(*name, "vertex_indices" | "vertex_index"));
+    match (named, lists.as_slice()) {
+        (Some(&(k, _)), _) | (None, &[(k, _)]) => Ok((fi, k)),
+        _ => Err(ParseError::MissingFaces("vertex_indices list")),
+    }
+}
+
+fn parse(bytes: &[u8], with_faces: bool) -> Result<PlyMesh, ParseError> {
     let end = header_end(bytes)?;
     let header = std::str::from_utf8(&bytes[..end]).map_err(|_| ParseError::Header("header is not UTF-8".into()))?;
     let (encoding, elements) = parse_header(header)?;
@@ -178,21 +254,43 @@ pub fn parse_ply(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
         (Some(x), Some(y), Some(z)) => [x, y, z],
         _ => return Err(ParseError::MissingXyz("property in element vertex")),
     };
+    let faces = if with_faces { Some(face_list(&elements)?) } else { None };
+    // Elements after the last one read are never looked at.
+    let last = faces.map_or(vi, |(fi, _)| fi.max(vi));
+    let takes: Vec<Take> = (0..=last)
+        .map(|i| match faces {
+            _ if i == vi => Take::Xyz(xyz),
+            Some((fi, list)) if i == fi => Take::Polygon {
+                list,
+                vertices: vertex.count,
+            },
+            _ if i < vi => Take::Skip("elements before the vertices"),
+            _ => Take::Skip("elements before the faces"),
+        })
+        .collect();
     let body = &bytes[end..];
     match encoding {
-        Encoding::Ascii => read_ascii(header.lines().count(), body, &elements, vi, xyz),
-        Encoding::BinaryLe => read_binary(body, &elements, vi, xyz, false),
-        Encoding::BinaryBe => read_binary(body, &elements, vi, xyz, true),
+        Encoding::Ascii => read_ascii(header.lines().count(), body, &elements, &takes),
+        Encoding::BinaryLe => read_binary(body, &elements, &takes, false),
+        Encoding::BinaryBe => read_binary(body, &elements, &takes, true),
     }
 }
 
-fn read_ascii(
-    header_lines: usize,
-    body: &[u8],
-    elements: &[Element],
-    vi: usize,
-    xyz: [usize; 3],
-) -> Result<Vec<Point>, ParseError> {
+/// Append a polygon's triangle fan, after checking every index; `face` numbers it in errors.
+fn push_fan(polygon: &[f64], vertices: usize, face: usize, faces: &mut Vec<[u32; 3]>) -> Result<(), ParseError> {
+    if let Some(&index) = polygon
+        .iter()
+        .find(|&&v| !(v >= 0.0 && v < vertices as f64 && v.fract() == 0.0))
+    {
+        return Err(ParseError::BadIndex { face, index, vertices });
+    }
+    for k in 1..polygon.len().saturating_sub(1) {
+        faces.push([polygon[0] as u32, polygon[k] as u32, polygon[k + 1] as u32]);
+    }
+    Ok(())
+}
+
+fn read_ascii(header_lines: usize, body: &[u8], elements: &[Element], takes: &[Take]) -> Result<PlyMesh, ParseError> {
     let text = std::str::from_utf8(body).map_err(|_| ParseError::Line {
         line: header_lines + 1,
         message: "body is not UTF-8 text".into(),
@@ -202,180 +300,219 @@ fn read_ascii(
         .enumerate()
         .map(|(i, l)| (i + 1 + header_lines, l))
         .filter(|(_, l)| !l.trim().is_empty());
-    for e in &elements[..vi] {
+    let mut mesh = PlyMesh::default();
+    let mut polygon = Vec::new();
+    for (e, &take) in elements.iter().zip(takes) {
+        if let Take::Xyz(_) = take {
+            mesh.vertices.reserve(e.count.min(body.len()));
+        }
         for read in 0..e.count {
-            if lines.next().is_none() {
+            let Some((no, line)) = lines.next() else {
                 return Err(ParseError::Truncated {
                     read,
                     expected: e.count,
-                    what: "elements before the vertices",
+                    what: take.what(),
                 });
-            }
-        }
-    }
-    let v = &elements[vi];
-    let mut out = Vec::with_capacity(v.count);
-    // Column of each scalar property when the vertex has no list property (the common case).
-    for read in 0..v.count {
-        let Some((no, line)) = lines.next() else {
-            return Err(ParseError::Truncated {
-                read,
-                expected: v.count,
-                what: "vertices",
-            });
-        };
-        let tokens: Vec<&str> = line.split_whitespace().collect();
-        let mut col = 0;
-        let mut p = [0.0; 3];
-        for (k, prop) in v.props.iter().enumerate() {
+            };
+            let tokens: Vec<&str> = line.split_whitespace().collect();
             let tok = |c: usize| {
                 tokens.get(c).copied().ok_or_else(|| ParseError::Line {
                     line: no,
                     message: format!("expected at least {} values, got {}", c + 1, tokens.len()),
                 })
             };
-            match prop {
-                Property::Scalar { .. } => {
-                    if let Some(axis) = xyz.iter().position(|&i| i == k) {
-                        let t = tok(col)?;
-                        p[axis] = t.parse().map_err(|_| ParseError::Line {
-                            line: no,
-                            message: format!("not a number: {t:?}"),
-                        })?;
+            let number = |c: usize| {
+                let t = tok(c)?;
+                t.parse::<f64>().map_err(|_| ParseError::Line {
+                    line: no,
+                    message: format!("not a number: {t:?}"),
+                })
+            };
+            let mut col = 0;
+            let mut p = [0.0; 3];
+            polygon.clear();
+            for (k, prop) in e.props.iter().enumerate() {
+                match prop {
+                    Property::Scalar { .. } => {
+                        if let Take::Xyz(xyz) = take {
+                            if let Some(axis) = xyz.iter().position(|&i| i == k) {
+                                p[axis] = number(col)?;
+                            }
+                        }
+                        col += 1;
                     }
-                    col += 1;
-                }
-                Property::List { .. } => {
-                    let t = tok(col)?;
-                    let n: usize = t.parse().map_err(|_| ParseError::Line {
-                        line: no,
-                        message: format!("bad list length {t:?}"),
-                    })?;
-                    col += 1 + n;
+                    Property::List { .. } => {
+                        let t = tok(col)?;
+                        let n: usize = t.parse().map_err(|_| ParseError::Line {
+                            line: no,
+                            message: format!("bad list length {t:?}"),
+                        })?;
+                        if matches!(take, Take::Polygon { list, .. } if list == k) {
+                            for c in col + 1..col + 1 + n {
+                                polygon.push(number(c)?);
+                            }
+                        }
+                        col += 1 + n;
+                    }
                 }
             }
+            if col > tokens.len() {
+                return Err(ParseError::Line {
+                    line: no,
+                    message: format!("expected {col} values, got {}", tokens.len()),
+                });
+            }
+            match take {
+                Take::Skip(_) => {}
+                Take::Xyz(_) => mesh.vertices.push(p),
+                Take::Polygon { vertices, .. } => push_fan(&polygon, vertices, read, &mut mesh.faces)?,
+            }
         }
-        if col > tokens.len() {
-            return Err(ParseError::Line {
-                line: no,
-                message: format!("expected {col} values, got {}", tokens.len()),
-            });
-        }
-        out.push(p);
     }
-    Ok(out)
+    Ok(mesh)
 }
 
-fn read_binary(
+/// Read one element instance at `*pos`, moving past it: `take`'s x, y, z into `p`, its polygon into
+/// `polygon`. `None` when the data ends inside the instance.
+fn read_binary_instance(
     body: &[u8],
-    elements: &[Element],
-    vi: usize,
-    xyz: [usize; 3],
+    pos: &mut usize,
+    e: &Element,
+    take: Take,
     big: bool,
-) -> Result<Vec<Point>, ParseError> {
-    let mut pos = 0usize;
-    // Skip one element instance; `None` when the data ends inside it.
-    let skip = |pos: &mut usize, e: &Element| -> Option<()> {
-        for p in &e.props {
-            match *p {
-                Property::Scalar { ty, .. } => *pos += ty.size(),
-                Property::List { count, item } => {
-                    let n = count.read(body.get(*pos..*pos + count.size())?, big);
-                    *pos += count.size() + (n.max(0.0) as usize) * item.size();
+    p: &mut Point,
+    polygon: &mut Vec<f64>,
+) -> Option<()> {
+    let mut field = |size: usize| {
+        let b = body.get(*pos..*pos + size)?;
+        *pos += size;
+        Some(b)
+    };
+    for (k, prop) in e.props.iter().enumerate() {
+        match *prop {
+            Property::Scalar { ty, .. } => {
+                let b = field(ty.size())?;
+                if let Take::Xyz(xyz) = take {
+                    if let Some(axis) = xyz.iter().position(|&i| i == k) {
+                        p[axis] = ty.read(b, big);
+                    }
+                }
+            }
+            Property::List { count, item, .. } => {
+                let n = count.read(field(count.size())?, big).max(0.0) as usize;
+                if matches!(take, Take::Polygon { list, .. } if list == k) {
+                    for _ in 0..n {
+                        polygon.push(item.read(field(item.size())?, big));
+                    }
+                } else {
+                    field(n * item.size())?;
                 }
             }
         }
-        (*pos <= body.len()).then_some(())
-    };
-    for e in &elements[..vi] {
-        for read in 0..e.count {
-            skip(&mut pos, e).ok_or(ParseError::Truncated {
-                read,
-                expected: e.count,
-                what: "elements before the vertices",
-            })?;
-        }
     }
-    let v = &elements[vi];
-    let fixed: Option<Vec<Scalar>> = v
-        .props
-        .iter()
-        .map(|p| {
-            if let Property::Scalar { ty, .. } = p {
-                Some(*ty)
-            } else {
-                None
-            }
-        })
-        .collect();
-    let truncated = |read| ParseError::Truncated {
-        read,
-        expected: v.count,
-        what: "vertices",
-    };
-    let mut out = Vec::with_capacity(v.count.min(body.len()));
-    if let Some(types) = fixed {
-        // Fixed stride: one slice per vertex.
-        let offs: Vec<usize> = types
+    Some(())
+}
+
+fn read_binary(body: &[u8], elements: &[Element], takes: &[Take], big: bool) -> Result<PlyMesh, ParseError> {
+    let mut pos = 0usize;
+    let mut mesh = PlyMesh::default();
+    let mut polygon = Vec::new();
+    for (e, &take) in elements.iter().zip(takes) {
+        let truncated = |read| ParseError::Truncated {
+            read,
+            expected: e.count,
+            what: take.what(),
+        };
+        let fixed: Option<Vec<Scalar>> = e
+            .props
             .iter()
-            .scan(0, |a, t| {
-                let o = *a;
-                *a += t.size();
-                Some(o)
+            .map(|p| match p {
+                Property::Scalar { ty, .. } => Some(*ty),
+                Property::List { .. } => None,
             })
             .collect();
-        let stride: usize = types.iter().map(|t| t.size()).sum();
-        let data = &body[pos.min(body.len())..];
-        let complete = data.len().checked_div(stride).unwrap_or(v.count);
-        if complete < v.count {
-            return Err(truncated(complete));
-        }
-        for r in data.chunks_exact(stride.max(1)).take(v.count) {
-            let g = |i: usize| types[i].read(&r[offs[i]..offs[i] + types[i].size()], big);
-            out.push([g(xyz[0]), g(xyz[1]), g(xyz[2])]);
-        }
-    } else {
-        for read in 0..v.count {
-            let start = pos;
-            skip(&mut pos, v).ok_or_else(|| truncated(read))?;
-            let mut q = start;
-            let mut p = [0.0; 3];
-            for (k, prop) in v.props.iter().enumerate() {
-                match *prop {
-                    Property::Scalar { ty, .. } => {
-                        if let Some(axis) = xyz.iter().position(|&i| i == k) {
-                            p[axis] = ty.read(&body[q..q + ty.size()], big);
-                        }
-                        q += ty.size();
-                    }
-                    Property::List { count, item } => {
-                        let n = count.read(&body[q..q + count.size()], big);
-                        q += count.size() + (n.max(0.0) as usize) * item.size();
-                    }
-                }
+        if let (Take::Xyz(xyz), Some(types)) = (take, fixed) {
+            // Fixed stride (the common case): one slice per vertex.
+            let offs: Vec<usize> = types
+                .iter()
+                .scan(0, |a, t| {
+                    let o = *a;
+                    *a += t.size();
+                    Some(o)
+                })
+                .collect();
+            let stride: usize = types.iter().map(|t| t.size()).sum();
+            let data = &body[pos.min(body.len())..];
+            let complete = data.len().checked_div(stride).unwrap_or(e.count);
+            if complete < e.count {
+                return Err(truncated(complete));
             }
-            out.push(p);
+            mesh.vertices.reserve(e.count);
+            for r in data.chunks_exact(stride.max(1)).take(e.count) {
+                let g = |i: usize| types[i].read(&r[offs[i]..offs[i] + types[i].size()], big);
+                mesh.vertices.push([g(xyz[0]), g(xyz[1]), g(xyz[2])]);
+            }
+            pos += stride * e.count;
+            continue;
+        }
+        for read in 0..e.count {
+            let mut p = [0.0; 3];
+            polygon.clear();
+            read_binary_instance(body, &mut pos, e, take, big, &mut p, &mut polygon).ok_or_else(|| truncated(read))?;
+            match take {
+                Take::Skip(_) => {}
+                Take::Xyz(_) => mesh.vertices.push(p),
+                Take::Polygon { vertices, .. } => push_fan(&polygon, vertices, read, &mut mesh.faces)?,
+            }
         }
     }
-    Ok(out)
+    Ok(mesh)
 }
 
-/// Encode a binary little-endian PLY: float64 x, y, z and, when `colors` is given, uchar red, green, blue.
-///
-/// Panics if `colors` is given with a length other than `points.len()`.
-pub fn write_ply_bytes(points: &[Point], colors: Option<&[[u8; 3]]>) -> Vec<u8> {
+/// A coordinate type the writers store.
+trait Coordinate: Copy {
+    /// Its PLY property type.
+    const PLY_TYPE: &'static str;
+    fn extend_le(self, out: &mut Vec<u8>);
+}
+
+impl Coordinate for f32 {
+    const PLY_TYPE: &'static str = "float";
+    fn extend_le(self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+}
+
+impl Coordinate for f64 {
+    const PLY_TYPE: &'static str = "double";
+    fn extend_le(self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+}
+
+/// A binary little-endian PLY: an optional comment line, `T` x, y, z and optional uchar red, green, blue.
+fn encode<T: Coordinate>(points: &[[T; 3]], comment: Option<&str>, colors: Option<&[[u8; 3]]>) -> Vec<u8> {
     if let Some(c) = colors {
         assert_eq!(c.len(), points.len(), "one colour per point");
     }
-    let mut out = Vec::with_capacity(points.len() * 27 + 256);
-    let _ = write!(out, "ply\nformat binary_little_endian 1.0\ncomment written by biequi\nelement vertex {}\nproperty double x\nproperty double y\nproperty double z\n", points.len());
+    let mut out = Vec::with_capacity(points.len() * (3 * size_of::<T>() + 3) + 256);
+    out.extend_from_slice(b"ply\nformat binary_little_endian 1.0\n");
+    if let Some(c) = comment {
+        let _ = writeln!(out, "comment {c}");
+    }
+    let t = T::PLY_TYPE;
+    let _ = write!(
+        out,
+        "element vertex {}\nproperty {t} x\nproperty {t} y\nproperty {t} z\n",
+        points.len()
+    );
     if colors.is_some() {
         out.extend_from_slice(b"property uchar red\nproperty uchar green\nproperty uchar blue\n");
     }
     out.extend_from_slice(b"end_header\n");
     for (i, p) in points.iter().enumerate() {
-        for v in p {
-            out.extend_from_slice(&v.to_le_bytes());
+        for &v in p {
+            v.extend_le(&mut out);
         }
         if let Some(c) = colors {
             out.extend_from_slice(&c[i]);
@@ -384,10 +521,24 @@ pub fn write_ply_bytes(points: &[Point], colors: Option<&[[u8; 3]]>) -> Vec<u8> 
     out
 }
 
+/// Encode a binary little-endian PLY: float64 x, y, z and, when `colors` is given, uchar red, green, blue.
+///
+/// Panics if `colors` is given with a length other than `points.len()`.
+pub fn write_ply_bytes(points: &[Point], colors: Option<&[[u8; 3]]>) -> Vec<u8> {
+    encode(points, Some("written by biequi"), colors)
+}
+
 /// Write a binary little-endian PLY (see [`write_ply_bytes`]).
 pub fn write_ply(path: impl AsRef<Path>, points: &[Point], colors: Option<&[[u8; 3]]>) -> Result<(), IoError> {
     let path = path.as_ref();
     std::fs::write(path, write_ply_bytes(points, colors)).map_err(|e| IoError::io(path, e))
+}
+
+/// Write a binary little-endian PLY of float32 x, y, z and nothing else: the 3DMatch fragments' layout,
+/// header byte for byte.
+pub fn write_ply_f32(path: impl AsRef<Path>, points: &[[f32; 3]]) -> Result<(), IoError> {
+    let path = path.as_ref();
+    std::fs::write(path, encode(points, None, None)).map_err(|e| IoError::io(path, e))
 }
 
 #[cfg(test)]
@@ -496,6 +647,98 @@ mod tests {
         let bad_type = "ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n";
         assert!(parse_ply(bad_type.as_bytes()).unwrap_err().to_string().contains("quad"));
         assert!(parse_ply(b"\x00\x01garbage").is_err());
+    }
+
+    /// A binary mesh: four vertices, then `faces` (count uchar, int indices) and, after the faces, an
+    /// `edge` element that is never read.
+    fn binary_mesh(big: bool, faces: &[&[i32]]) -> Vec<u8> {
+        let mut b = format!(
+            "ply\nformat {} 1.0\nelement vertex 4\n{XYZ3}element face {}\nproperty list uchar int vertex_indices\nelement edge 1\nproperty int vertex1\nend_header\n",
+            if big { "binary_big_endian" } else { "binary_little_endian" },
+            faces.len()
+        )
+        .into_bytes();
+        for v in [[0f32, 0., 0.], [1., 0., 0.], [1., 1., 0.], [0., 1., 0.]] {
+            v.iter()
+                .for_each(|c| b.extend(if big { c.to_be_bytes() } else { c.to_le_bytes() }));
+        }
+        for f in faces {
+            b.push(f.len() as u8);
+            f.iter()
+                .for_each(|i| b.extend(if big { i.to_be_bytes() } else { i.to_le_bytes() }));
+        }
+        b
+    }
+
+    #[test]
+    fn mesh_polygons_become_fans() {
+        let square = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]];
+        for big in [false, true] {
+            let mesh = parse_ply_mesh(&binary_mesh(big, &[&[0, 1, 2, 3], &[2, 3, 0]])).unwrap();
+            assert_eq!(mesh.vertices, square, "big={big}");
+            assert_eq!(mesh.faces, vec![[0, 1, 2], [0, 2, 3], [2, 3, 0]], "big={big}");
+        }
+        // ASCII, faces first, with another face property and an element in between.
+        let a = format!("ply\nformat ascii 1.0\nelement face 2\nproperty uchar flags\nproperty list uchar int vertex_index\nelement note 1\nproperty list uchar uchar text\nelement vertex 3\n{XYZ3}end_header\n1 3 2 1 0\n0 2 0 1\n2 104 105\n0 0 0\n1 0 0\n0 1 0\n");
+        let mesh = parse_ply_mesh(a.as_bytes()).unwrap();
+        assert_eq!(mesh.vertices.len(), 3);
+        assert_eq!(mesh.faces, vec![[2, 1, 0]]);
+        assert_eq!(parse_ply(a.as_bytes()).unwrap(), mesh.vertices);
+    }
+
+    #[test]
+    fn mesh_errors() {
+        let e = parse_ply_mesh(&binary_mesh(false, &[&[0, 1, 2], &[3, 4, 0]])).unwrap_err();
+        assert_eq!(e.to_string(), "face 1: vertex index 4 out of range for 4 vertices");
+        let e = parse_ply_mesh(&binary_mesh(false, &[&[0, -1, 2]])).unwrap_err();
+        assert!(matches!(e, ParseError::BadIndex { face: 0, .. }), "{e}");
+        let b = binary_mesh(false, &[&[0, 1, 2], &[1, 2, 3]]);
+        let e = parse_ply_mesh(&b[..b.len() - 1]).unwrap_err();
+        assert_eq!(e.to_string(), "truncated after 1 of 2 faces");
+        // The points alone do not need the faces.
+        assert_eq!(parse_ply(&b[..b.len() - 1]).unwrap().len(), 4);
+        let cloud = format!("ply\nformat ascii 1.0\nelement vertex 1\n{XYZ3}end_header\n1 2 3\n");
+        assert_eq!(
+            parse_ply_mesh(cloud.as_bytes()).unwrap_err().to_string(),
+            "no face element"
+        );
+        let no_list = format!(
+            "ply\nformat ascii 1.0\nelement vertex 1\n{XYZ3}element face 0\nproperty int a\nend_header\n1 2 3\n"
+        );
+        assert_eq!(
+            parse_ply_mesh(no_list.as_bytes()).unwrap_err().to_string(),
+            "no face vertex_indices list"
+        );
+    }
+
+    #[test]
+    fn read_ply_mesh_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("chair.ply");
+        std::fs::write(&p, binary_mesh(false, &[&[0, 1, 9]])).unwrap();
+        let e = read_ply_mesh(&p).unwrap_err().to_string();
+        assert!(
+            e.ends_with("chair.ply: PLY: face 0: vertex index 9 out of range for 4 vertices"),
+            "{e}"
+        );
+        std::fs::write(&p, binary_mesh(false, &[&[0, 1, 3]])).unwrap();
+        assert_eq!(read_ply_mesh(&p).unwrap().faces, vec![[0, 1, 3]]);
+    }
+
+    #[test]
+    fn f32_writer_is_the_fragment_layout() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("cloud_bin_0.ply");
+        let pts: Vec<[f32; 3]> = (0..1000)
+            .map(|i| [i as f32 * 0.001, -(i as f32) * 1e-7, 3.25 + i as f32])
+            .collect();
+        write_ply_f32(&p, &pts).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        let header = "ply\nformat binary_little_endian 1.0\nelement vertex 1000\nproperty float x\nproperty float y\nproperty float z\nend_header\n";
+        assert!(bytes.starts_with(header.as_bytes()));
+        assert_eq!(bytes.len(), header.len() + 12 * pts.len());
+        let back: Vec<Point> = pts.iter().map(|p| p.map(f64::from)).collect();
+        assert_eq!(parse_ply(&bytes).unwrap(), back);
     }
 
     #[test]

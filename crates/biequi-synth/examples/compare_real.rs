@@ -11,7 +11,7 @@
 //! Also checks which frame the real gt.info's points are expressed in.
 
 use biequi_synth::stats::{cloud_stats, CloudStats};
-use biequi_synth::{read_ply, voxel_thin, SynthConfig, TEST_SEEDS};
+use biequi_synth::{voxel_thin, SynthConfig, TEST_SEEDS};
 use nalgebra::Matrix4;
 use std::path::PathBuf;
 
@@ -50,10 +50,10 @@ fn main() {
     let mut real_clouds = Vec::new();
     if frag_dir.is_dir() {
         for k in [0, 6, 21, 34] {
-            real_clouds.push((
-                k,
-                read_ply(&frag_dir.join(format!("cloud_bin_{k}.ply"))).expect("real fragment"),
-            ));
+            let points =
+                biequi_io::read_point_cloud(frag_dir.join(format!("cloud_bin_{k}.ply"))).expect("real fragment");
+            let points: Vec<[f32; 3]> = points.iter().map(|p| p.map(|c| c as f32)).collect();
+            real_clouds.push((k, points));
         }
         let st: Vec<CloudStats> = real_clouds.iter().map(|(_, c)| cloud_stats(c)).collect();
         summary("real 3DMatch (redkitchen)", &st);

@@ -7,7 +7,7 @@
 //! writes `ref.ply` (cloud_bin_i), `src.ply` (cloud_bin_j) and `T_ref_src.txt` (row-major 4 × 4, maps src
 //! into ref, 17 significant digits).
 
-use biequi_synth::{generate_scene_data, overlap, voxel_thin, write_ply, SynthConfig, TEST_SEEDS};
+use biequi_synth::{generate_scene_data, overlap, voxel_thin, SynthConfig, TEST_SEEDS};
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -52,8 +52,8 @@ fn main() {
         }
         mm += 5;
     };
-    write_ply(&out.join("ref.ply"), &r).unwrap();
-    write_ply(&out.join("src.ply"), &s).unwrap();
+    biequi_io::write_ply_f32(out.join("ref.ply"), &r).unwrap();
+    biequi_io::write_ply_f32(out.join("src.ply"), &s).unwrap();
     let mut f = std::fs::File::create(out.join("T_ref_src.txt")).unwrap();
     for row in 0..4 {
         let v: Vec<String> = (0..4).map(|c| format!("{:.16e}", best.t_ref_src[(row, c)])).collect();

@@ -7,7 +7,6 @@
 //! whenever the library is the same.
 
 use crate::geom::V3;
-use crate::ply::read_ply_mesh;
 use crate::SynthError;
 use serde::Serialize;
 use std::path::Path;
@@ -84,14 +83,11 @@ impl AssetLibrary {
                 "room" => MeshRole::Room,
                 _ => continue,
             };
-            let (verts, faces) = read_ply_mesh(&dir.join(f[c_path]))?;
-            if faces.is_empty() || (role == MeshRole::Prop && faces.len() > 20_000) {
+            let mesh = biequi_io::read_ply_mesh(dir.join(f[c_path]))?;
+            if mesh.faces.is_empty() || (role == MeshRole::Prop && mesh.faces.len() > 20_000) {
                 continue;
             }
-            let v: Vec<V3> = verts
-                .iter()
-                .map(|p| V3::new(p[0] as f64, p[1] as f64, p[2] as f64))
-                .collect();
+            let v: Vec<V3> = mesh.vertices.iter().map(|&p| V3::from(p)).collect();
             let (mut lo, mut hi) = (V3::repeat(f64::INFINITY), V3::repeat(f64::NEG_INFINITY));
             for p in &v {
                 lo = lo.inf(p);
@@ -112,7 +108,8 @@ impl AssetLibrary {
             } else {
                 V3::new((lo.x + hi.x) * 0.5, (lo.y + hi.y) * 0.5, lo.z)
             };
-            let triangles = faces
+            let triangles = mesh
+                .faces
                 .iter()
                 .map(|t| [v[t[0] as usize] - c, v[t[1] as usize] - c, v[t[2] as usize] - c])
                 .collect();

@@ -5,7 +5,7 @@ use crate::camera::render_frame;
 use crate::grid::{cell_key, CellMap, PointGrid};
 use crate::rng::{child_seed, SplitMix64};
 use crate::scene::{generate_scene_with, MeshMix};
-use crate::{ply, SynthConfig, SynthError};
+use crate::{SynthConfig, SynthError};
 use nalgebra::{Isometry3, Matrix3, Matrix4, Matrix6, Point3};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -351,7 +351,7 @@ pub fn write_scene(out: &Path, data: &SceneData, cfg: &SynthConfig) -> Result<Sc
     let frag_dir = out.join("fragments").join(&data.name);
     mkdir(&frag_dir)?;
     for (k, f) in data.fragments.iter().enumerate() {
-        ply::write_ply(&frag_dir.join(format!("cloud_bin_{k}.ply")), &f.points)?;
+        biequi_io::write_ply_f32(frag_dir.join(format!("cloud_bin_{k}.ply")), &f.points)?;
     }
     let n = data.fragments.len();
     let hi: Vec<&PairRecord> = data.pairs.iter().filter(|p| p.overlap > cfg.lo_overlap).collect();

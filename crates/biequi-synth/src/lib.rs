@@ -47,7 +47,6 @@ pub mod camera;
 pub mod dataset;
 pub mod geom;
 pub mod grid;
-pub mod ply;
 pub mod rng;
 pub mod scene;
 pub mod stats;
@@ -55,7 +54,6 @@ pub mod trajectory;
 
 pub use camera::CameraConfig;
 pub use dataset::{generate_scene_data, information_matrix, overlap, voxel_thin, Fragment, PairRecord, SceneData};
-pub use ply::{read_ply, write_ply};
 pub use trajectory::TrajectoryConfig;
 
 use rayon::prelude::*;
@@ -79,8 +77,9 @@ pub const TEST_SEEDS: Range<u64> = 2_000_000..3_000_000;
 pub enum SynthError {
     #[error("{path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
-    #[error("{path}: malformed PLY: {msg}")]
-    Ply { path: PathBuf, msg: String },
+    /// Reading a mesh or writing a fragment (the message names the file).
+    #[error(transparent)]
+    Ply(#[from] biequi_io::IoError),
     #[error("invalid configuration: {0}")]
     Config(String),
 }

@@ -4,7 +4,7 @@
 
 use biequi_synth::geom::Ray;
 use biequi_synth::stats::cloud_stats;
-use biequi_synth::{generate_dataset, generate_scene_data, read_ply, CameraConfig, SynthConfig, TEST_SEEDS};
+use biequi_synth::{generate_dataset, generate_scene_data, CameraConfig, SynthConfig, TEST_SEEDS};
 use nalgebra::{Matrix4, Matrix6, Vector3};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -28,6 +28,12 @@ fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("biequi-synth-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     d
+}
+
+/// A PLY file's points in the generator's float32 (exact: the fragments are float32).
+fn read_points(path: &Path) -> Vec<[f32; 3]> {
+    let points = biequi_io::read_point_cloud(path).unwrap_or_else(|e| panic!("{e}"));
+    points.iter().map(|p| p.map(|c| c as f32)).collect()
 }
 
 /// gt.log records: (i, j) → T.
@@ -131,7 +137,7 @@ fn layout_and_metadata() {
     for sc in meta["scenes"].as_array().unwrap() {
         let name = sc["name"].as_str().unwrap();
         for k in 0..8 {
-            let pts = read_ply(&s.dir.join(format!("fragments/{name}/cloud_bin_{k}.ply"))).unwrap();
+            let pts = read_points(&s.dir.join(format!("fragments/{name}/cloud_bin_{k}.ply")));
             assert_eq!(pts.len() as u64, sc["points"][k].as_u64().unwrap());
         }
         for b in ["3DMatch", "3DLoMatch"] {
@@ -150,7 +156,7 @@ fn ply_files_round_trip() {
     let s = shared();
     let data = generate_scene_data(&s.cfg, s.cfg.seed);
     for (k, f) in data.fragments.iter().enumerate() {
-        let back = read_ply(&s.dir.join(format!("fragments/{}/cloud_bin_{k}.ply", data.name))).unwrap();
+        let back = read_points(&s.dir.join(format!("fragments/{}/cloud_bin_{k}.ply", data.name)));
         assert_eq!(back, f.points, "fragment {k}");
     }
 }
@@ -164,7 +170,7 @@ fn overlaps_agree_with_independent_computation() {
     for k in 0..2 {
         let name = biequi_synth::dataset::scene_name(s.cfg.seed + k);
         let frags: Vec<Vec<[f32; 3]>> = (0..8)
-            .map(|i| read_ply(&s.dir.join(format!("fragments/{name}/cloud_bin_{i}.ply"))).unwrap())
+            .map(|i| read_points(&s.dir.join(format!("fragments/{name}/cloud_bin_{i}.ply"))))
             .collect();
         let mut listed = BTreeMap::new();
         for (b, lo, hi) in [("3DMatch", 0.3, 1.0), ("3DLoMatch", 0.1, 0.3)] {
@@ -215,7 +221,7 @@ fn ground_truth_puts_points_on_the_seen_surface() {
     let mut n_pairs = 0;
     for b in ["3DMatch", "3DLoMatch"] {
         for ((i, j), t) in read_log(&dir.join(format!("benchmarks/{b}/{name}/gt.log"))) {
-            let src = read_ply(&dir.join(format!("fragments/{name}/cloud_bin_{j}.ply"))).unwrap();
+            let src = read_points(&dir.join(format!("fragments/{name}/cloud_bin_{j}.ply")));
             let pose_i = data.fragments[i].pose;
             let (mut on, mut front, mut seen) = (0usize, 0usize, 0usize);
             for p in src.iter().step_by(7) {
@@ -270,8 +276,8 @@ fn noisy_fragments_coincide_under_ground_truth() {
     assert!(!log.is_empty());
     let rot1 = nalgebra::Rotation3::from_axis_angle(&Vector3::y_axis(), 1f64.to_radians()).to_homogeneous();
     for (&(i, j), t) in log.iter().take(6) {
-        let refp = read_ply(&s.dir.join(format!("fragments/{name}/cloud_bin_{i}.ply"))).unwrap();
-        let src = read_ply(&s.dir.join(format!("fragments/{name}/cloud_bin_{j}.ply"))).unwrap();
+        let refp = read_points(&s.dir.join(format!("fragments/{name}/cloud_bin_{i}.ply")));
+        let src = read_points(&s.dir.join(format!("fragments/{name}/cloud_bin_{j}.ply")));
         let grid = biequi_synth::grid::PointGrid::new(&refp, 0.05);
         // Point-to-plane distance to the reference surface (PCA plane of its points within 3 cm).
         let median_nn = |t: &Matrix4<f64>| {
@@ -331,8 +337,8 @@ fn information_matrices_have_the_benchmark_structure() {
             assert!((m - m.transpose()).abs().max() < 1e-6 * m.abs().max());
             assert!(m.symmetric_eigenvalues().min() > 0.0, "{i}-{j}: not positive definite");
             // Recompute from the files with the library function.
-            let refp = read_ply(&s.dir.join(format!("fragments/{name}/cloud_bin_{i}.ply"))).unwrap();
-            let src = read_ply(&s.dir.join(format!("fragments/{name}/cloud_bin_{j}.ply"))).unwrap();
+            let refp = read_points(&s.dir.join(format!("fragments/{name}/cloud_bin_{i}.ply")));
+            let src = read_points(&s.dir.join(format!("fragments/{name}/cloud_bin_{j}.ply")));
             let again = biequi_synth::information_matrix(&refp, &src, &log[&(i, j)], 0.0375);
             assert!((again - m).abs().max() < 1e-3 * m.abs().max(), "{i}-{j}");
         }
@@ -388,7 +394,7 @@ fn compare_with_real_3dmatch_fragments() {
     }
     let mut real = Vec::new();
     for k in [0, 6, 21, 34] {
-        let pts = read_ply(&real_dir.join(format!("cloud_bin_{k}.ply"))).unwrap();
+        let pts = read_points(&real_dir.join(format!("cloud_bin_{k}.ply")));
         real.push(cloud_stats(&pts));
     }
     let cfg = SynthConfig {
