@@ -1,31 +1,9 @@
 //! Embeds `models/biequi-small.safetensors` (repository root) as the default model when the file exists.
 //! Without it the build still succeeds and `--weights FILE` becomes required (the binary says so).
 
-use std::path::PathBuf;
+// The logic is shared with the Python package, whose crate must hold it (see the file).
+include!("../biequi-py/embed_weights.rs");
 
 fn main() {
-    let root = PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").unwrap()).join("../..");
-    let file = root.join("models/biequi-small.safetensors");
-    println!("cargo::rustc-check-cfg=cfg(biequi_embedded_weights)");
-    println!("cargo::rerun-if-changed={}", root.join("models").display());
-    println!("cargo::rerun-if-changed={}", file.display());
-    println!("cargo::rerun-if-env-changed=BIEQUI_EMBED_WEIGHTS");
-    // BIEQUI_EMBED_WEIGHTS=FILE embeds another file; BIEQUI_EMBED_WEIGHTS= (empty) embeds nothing.
-    let chosen = match std::env::var_os("BIEQUI_EMBED_WEIGHTS") {
-        Some(v) if v.is_empty() => None,
-        Some(v) => Some(PathBuf::from(v)),
-        None => file.is_file().then_some(file),
-    };
-    if let Some(f) = chosen {
-        let f = f
-            .canonicalize()
-            .unwrap_or_else(|e| panic!("BIEQUI_EMBED_WEIGHTS {}: {e}", f.display()));
-        println!("cargo::rerun-if-changed={}", f.display());
-        println!("cargo::rustc-cfg=biequi_embedded_weights");
-        println!("cargo::rustc-env=BIEQUI_EMBEDDED_WEIGHTS_PATH={}", f.display());
-        println!(
-            "cargo::rustc-env=BIEQUI_EMBEDDED_WEIGHTS_NAME={}",
-            f.file_name().unwrap().to_string_lossy()
-        );
-    }
+    embed_default_weights();
 }
