@@ -90,8 +90,7 @@ fn exit_code(e: &anyhow::Error) -> u8 {
                 | E::TooFewPoints { .. }
                 | E::InvalidOptions(_)
                 | E::Weights(_)
-                | E::Io(_)
-                | E::Format(_) => 2,
+                | E::Io(_) => 2,
                 _ => 1,
             };
         }

@@ -74,7 +74,10 @@ pub fn run(a: SynthArgs) -> anyhow::Result<()> {
         if d.join("catalog.tsv").is_file() {
             cfg.assets_dir = Some(d.clone());
         } else {
-            eprintln!("biequi: no mesh library at {} (no catalog.tsv): primitives only", d.display());
+            eprintln!(
+                "biequi: no mesh library at {} (no catalog.tsv): primitives only",
+                d.display()
+            );
             cfg.assets_dir = None;
         }
     }

@@ -154,9 +154,6 @@ pub enum Error {
     /// Reading a file failed.
     #[error("I/O error: {0}")]
     Io(#[from] std::io::Error),
-    /// A point-cloud file could not be parsed.
-    #[error("cannot parse point cloud file: {0}")]
-    Format(String),
 }
 
 /// Result alias of this crate.

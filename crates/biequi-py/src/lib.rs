@@ -56,7 +56,6 @@ fn core_error(py: Python<'_>, e: CoreError) -> PyErr {
         CoreError::NoCorrespondences { .. } => raise(py, "RegistrationError", msg),
         CoreError::Io(ref io) if io.kind() == std::io::ErrorKind::NotFound => PyFileNotFoundError::new_err(msg),
         CoreError::Io(_) => PyOSError::new_err(msg),
-        CoreError::Format(_) => raise(py, "PointCloudFileError", msg),
         #[allow(unreachable_patterns)]
         _ => raise(py, "BiequiError", msg),
     }
