@@ -113,6 +113,13 @@ pub fn init_threads(threads: Option<usize>) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
+    // Like other Unix tools, end quietly when stdout is a closed pipe (`biequi … | head`); Rust ignores
+    // SIGPIPE by default, and `println!` would then panic with a backtrace.
+    #[cfg(unix)]
+    // SAFETY: restoring the default disposition of SIGPIPE before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse(); // usage errors: clap prints them and exits with 2
     let result = match cli.command {
         Command::Register(a) => register::run(a),
