@@ -131,18 +131,44 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            // One line: the context chain joined by ": ", no backtrace.
-            let msg = format!("{e:#}").replace('\n', " ");
-            eprintln!("biequi: error: {msg}");
+            eprintln!("biequi: error: {}", one_line(&e));
             ExitCode::from(exit_code(&e))
         }
     }
+}
+
+/// The error and its causes joined by ": " on one line, without a backtrace. A cause whose text the
+/// message already holds is skipped: errors that print their source would otherwise repeat it.
+fn one_line(e: &anyhow::Error) -> String {
+    let mut msg = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string().replace('\n', " ");
+        if msg.contains(&text) {
+            continue;
+        }
+        if !msg.is_empty() {
+            msg.push_str(": ");
+        }
+        msg.push_str(&text);
+    }
+    msg
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use anyhow::Context as _;
+
+    #[test]
+    fn one_line_messages_do_not_repeat_causes() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file");
+        let e = anyhow::Error::new(biequi_io::IoError::Io {
+            path: "a.ply".into(),
+            source: io,
+        })
+        .context("reading the reference");
+        assert_eq!(one_line(&e), "reading the reference: a.ply: No such file");
+    }
 
     #[test]
     fn exit_codes() {

@@ -33,6 +33,8 @@ fn input_error(o: &Output, needles: &[&str]) {
     assert_eq!(o.status.code(), Some(2), "stderr: {e}");
     assert_eq!(e.trim_end().lines().count(), 1, "one line expected: {e}");
     assert!(!e.contains("panicked") && !e.contains("backtrace"), "{e}");
+    let parts: Vec<&str> = e.trim_end().split(": ").collect();
+    assert!(parts.windows(2).all(|w| w[0] != w[1]), "a cause is repeated: {e}");
     for n in needles {
         assert!(e.contains(n), "{n:?} not in {e:?}");
     }
