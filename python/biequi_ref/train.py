@@ -27,7 +27,7 @@ from .geometry import GeometryError
 from .loss import LossConfig, pair_loss
 from .metrics import registration_errors
 from .model import BiEquiFormer
-from .weights import save_model
+from .weights import load_model, read_metadata, save_model
 
 
 def progress(iterable, total, desc):
@@ -64,6 +64,26 @@ def validate(model: BiEquiFormer, pairs, cache: FragmentCache) -> dict:
             "val_rre_deg": float(np.mean(rre)) if rre else None, "val_rte_m": float(np.mean(rte)) if rte else None}
 
 
+def continue_from_snapshot(model: BiEquiFormer, path, epoch_pairs: int) -> dict:
+    """Load a snapshot's weights into `model`; the training state its metadata records (epoch, step, wall time).
+
+    The position in the epoch is the step count past the epoch's start: a snapshot is written mid-epoch and a step
+    is skipped only for a degenerate fragment, which the generator's data do not contain.
+    """
+    training = json.loads(read_metadata(path).get("training") or "{}")
+    if "step" not in training or "epoch" not in training:
+        raise SystemExit(f"{path}: no training step and epoch in its metadata; not a trainer snapshot")
+    snapshot = load_model(path)
+    if snapshot.config != model.config:
+        raise SystemExit(f"{path}: its model config differs from the run's --config")
+    model.load_state_dict(snapshot.state_dict())
+    epoch, step = int(training["epoch"]), int(training["step"])
+    position = min(max(step - epoch * epoch_pairs, 0), epoch_pairs)
+    if position == epoch_pairs:  # written at the epoch's end
+        epoch, position = epoch + 1, 0
+    return {"epoch": epoch, "step": step, "position": position, "wall_s": float(training.get("wall_s", 0.0))}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="training dataset root (3DMatch layout)")
@@ -90,6 +110,10 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=7351)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--init-weights",
+                   help="start a new run (no checkpoint.pt yet) from one of this trainer's snapshots: its weights, "
+                        "and the epoch and step its metadata records; the optimiser's moments start from zero. "
+                        "For continuing a run whose state was lost.")
     args = p.parse_args(argv)
 
     torch.set_num_threads(args.threads)
@@ -123,6 +147,9 @@ def main(argv=None):
         torch.random.set_rng_state(saved["rng"])
         print(f"resumed at epoch {state['epoch']}, position {state['position']}, step {state['step']}",
               file=sys.stderr)
+    elif args.init_weights:
+        state.update(continue_from_snapshot(model, args.init_weights, len(pairs)))
+        print(f"continuing {args.init_weights} at epoch {state['epoch']}, step {state['step']}", file=sys.stderr)
     geometry_cache = {}
     log = open(run / "metrics.jsonl", "a")
     loss_cfg = LossConfig()

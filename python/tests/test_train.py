@@ -1,4 +1,6 @@
-"""Training runs on a 3DMatch-layout dataset and resumes exactly where it stopped."""
+"""Training runs on a 3DMatch-layout dataset, resumes exactly where it stopped, and continues from a snapshot."""
+import json
+
 import numpy as np
 import pytest
 from safetensors.torch import load_file
@@ -46,3 +48,19 @@ def test_resume_is_exact(dataset, tmp_path):
         assert np.array_equal(a[k].numpy(), b[k].numpy()), k
     lines = (tmp_path / "interrupted" / "metrics.jsonl").read_text().splitlines()
     assert sum('"loss"' in l for l in lines) == 4, "each of the 2 × 2 steps is logged once"
+
+
+def losses(run_dir):
+    lines = (run_dir / "metrics.jsonl").read_text().splitlines()
+    return {r["step"]: r for r in map(json.loads, lines) if "loss" in r}
+
+
+def test_continue_from_snapshot(dataset, tmp_path):
+    """A run started from a mid-epoch snapshot takes the next step on the same pair with the same weights."""
+    run(dataset, tmp_path / "straight")
+    snapshot = tmp_path / "straight" / "snapshots" / "step-000003.safetensors"
+    run(dataset, tmp_path / "continued", "--init-weights", str(snapshot))
+    straight, continued = losses(tmp_path / "straight"), losses(tmp_path / "continued")
+    assert sorted(continued) == [4], "only the epoch's remaining step is trained"
+    assert continued[4]["epoch"] == 1 and continued[4]["scene"] == straight[4]["scene"]
+    assert continued[4]["loss"] == pytest.approx(straight[4]["loss"], rel=1e-6)
