@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from .data import read_gt_log, read_ply
+from .metrics import registration_errors
 
 
 def read_gt_info(path):
@@ -70,11 +71,6 @@ def list_pairs(path: Path):
              np.array([float(v) for v in r[ct].split()]).reshape(4, 4)) for r in rows[1:]]
 
 
-def point_mse(t_est: np.ndarray, t_gt: np.ndarray, src: np.ndarray) -> float:
-    d = src @ (t_est[:3, :3] - t_gt[:3, :3]).T + (t_est[:3, 3] - t_gt[:3, 3])
-    return float(np.mean(np.sum(d * d, axis=1)))
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("root")
@@ -91,9 +87,9 @@ def main(argv=None):
         for src_path, ref_path, t_gt in list_pairs(root):
             src, ref = read_ply(src_path), read_ply(ref_path)
             t0 = time.perf_counter()
-            err = point_mse(fpfh_ransac(src, ref, args.voxel), t_gt, src)
-            results.append(err < args.rmse ** 2)
-            print(json.dumps({"pair": [ref_path.name, src_path.name], "rmse": err ** 0.5, "success": results[-1],
+            rmse = registration_errors(fpfh_ransac(src, ref, args.voxel), t_gt, src)["rmse"]
+            results.append(rmse < args.rmse)
+            print(json.dumps({"pair": [ref_path.name, src_path.name], "rmse": rmse, "success": results[-1],
                               "seconds": round(time.perf_counter() - t0, 3)}))
         print(json.dumps({"pairs": len(results), "registration_recall": float(np.mean(results))}))
         return

@@ -406,12 +406,13 @@ fn pair_list(a: &EvalArgs) -> anyhow::Result<Vec<(String, Vec<Pair>)>> {
 
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     crate::init_threads(a.model.threads)?;
-    let per_scene = if a.dir.is_file() {
+    let is_pair_list = a.dir.is_file();
+    let per_scene = if is_pair_list {
         pair_list(&a)?
     } else {
         benchmark_scenes(&a)?
     };
-    let benchmark = if a.dir.is_file() { "pairs" } else { a.benchmark.as_str() };
+    let benchmark = if is_pair_list { "pairs" } else { a.benchmark.as_str() };
     let total: usize = per_scene.iter().map(|(_, p)| p.len()).sum();
     let (reg, label) = crate::model::load(a.model.weights.as_deref())?;
     let model_voxel = reg.config().voxel_size;
@@ -544,11 +545,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&j)?);
         return Ok(());
     }
-    let test = if a.dir.is_file() {
-        "point RMSE"
-    } else {
-        "eᵀΣe/Σ₀₀"
-    };
+    let test = if is_pair_list { "point RMSE" } else { "eᵀΣe/Σ₀₀" };
     println!(
         "{benchmark} on {} ({label}); success: {test} < {rmse}²; IR radius {radius}",
         a.dir.display()

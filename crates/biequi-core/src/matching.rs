@@ -187,39 +187,43 @@ pub fn sinkhorn(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec<
     }
     let mut u = vec![0.0f64; mr];
     let mut v = vec![0.0f64; nc];
-    let mut ev = vec![0.0f64; nc];
-    let mut eu = vec![0.0f64; mr];
+    let mut scratch = Vec::new();
     for _ in 0..iters {
-        let vmax = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        for b in 0..nc {
-            ev[b] = (v[b] - vmax).exp();
-        }
-        for a in 0..mr {
-            let row = &kr[a * nc..(a + 1) * nc];
-            let s: f64 = row.iter().zip(&ev).map(|(x, y)| x * y).sum();
-            let l = if s > 1e-200 {
-                rmax[a] + vmax + s.ln()
-            } else {
-                lse((0..nc).map(|b| zz[a * nc + b] + v[b]))
-            };
-            u[a] = log_mu[a] - l;
-        }
-        let umax = u.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        for a in 0..mr {
-            eu[a] = (u[a] - umax).exp();
-        }
-        for b in 0..nc {
-            let colk = &kc[b * mr..(b + 1) * mr];
-            let s: f64 = colk.iter().zip(&eu).map(|(x, y)| x * y).sum();
-            let l = if s > 1e-200 {
-                cmax[b] + umax + s.ln()
-            } else {
-                lse((0..mr).map(|a| zz[a * nc + b] + u[a]))
-            };
-            v[b] = log_nu[b] - l;
-        }
+        half_step(&mut u, &kr, &rmax, &v, &log_mu, &mut scratch, |a| {
+            lse((0..nc).map(|b| zz[a * nc + b] + v[b]))
+        });
+        half_step(&mut v, &kc, &cmax, &u, &log_nu, &mut scratch, |b| {
+            lse((0..mr).map(|a| zz[a * nc + b] + u[a]))
+        });
     }
     log_assignment(&zz, &u, &v, norm)
+}
+
+/// One Sinkhorn half-update: `out_a = log_marg_a − LSE_b(Z_ab + other_b)` for every row `a` of `k`
+/// (`k_ab = exp(Z_ab − kmax_a)`, rows of length `other.len()`); `exact(a)` is the plain log-sum-exp used
+/// when the fast sum could underflow.
+fn half_step(
+    out: &mut [f64],
+    k: &[f64],
+    kmax: &[f64],
+    other: &[f64],
+    log_marg: &[f64],
+    scratch: &mut Vec<f64>,
+    exact: impl Fn(usize) -> f64,
+) {
+    let omax = other.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    scratch.clear();
+    scratch.extend(other.iter().map(|o| (o - omax).exp()));
+    let w = other.len();
+    for (a, o) in out.iter_mut().enumerate() {
+        let s: f64 = k[a * w..(a + 1) * w]
+            .iter()
+            .zip(scratch.iter())
+            .map(|(x, y)| x * y)
+            .sum();
+        let l = if s > 1e-200 { kmax[a] + omax + s.ln() } else { exact(a) };
+        *o = log_marg[a] - l;
+    }
 }
 
 /// The literal float64 log-domain Sinkhorn of §8: the oracle of [`sinkhorn`].

@@ -31,19 +31,17 @@ pub fn parse_records<const R: usize, const C: usize>(text: &str) -> Result<Vec<R
     let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
     let mut out = Vec::new();
     while let Some((no, head)) = lines.next() {
+        let bad_header = || ParseError::Line {
+            line: no + 1,
+            message: format!("expected a header `i j n`, got {head:?}"),
+        };
         let h: Vec<usize> = head
             .split_whitespace()
             .map(|t| t.parse())
             .collect::<Result<_, _>>()
-            .map_err(|_| ParseError::Line {
-                line: no + 1,
-                message: format!("expected a header `i j n`, got {head:?}"),
-            })?;
+            .map_err(|_| bad_header())?;
         let [i, j, n] = h[..] else {
-            return Err(ParseError::Line {
-                line: no + 1,
-                message: format!("expected a header `i j n`, got {head:?}"),
-            });
+            return Err(bad_header());
         };
         let mut m = [[0.0; C]; R];
         for row in m.iter_mut() {

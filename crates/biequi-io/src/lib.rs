@@ -217,6 +217,18 @@ impl IoError {
     }
 }
 
+/// Start of each item in a packed sequence of items of the given sizes (exclusive prefix sums).
+fn offsets(sizes: impl IntoIterator<Item = usize>) -> Vec<usize> {
+    sizes
+        .into_iter()
+        .scan(0, |at, size| {
+            let start = *at;
+            *at += size;
+            Some(start)
+        })
+        .collect()
+}
+
 /// Parse bytes in a given format.
 pub fn parse(format: Format, bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
     match format {

@@ -119,22 +119,8 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
         _ => return Err(ParseError::MissingXyz("field")),
     };
     // Column (ascii) and byte offset (binary) of each field's first element.
-    let cols: Vec<usize> = fields
-        .iter()
-        .scan(0, |a, f| {
-            let o = *a;
-            *a += f.count;
-            Some(o)
-        })
-        .collect();
-    let offs: Vec<usize> = fields
-        .iter()
-        .scan(0, |a, f| {
-            let o = *a;
-            *a += f.count * f.size;
-            Some(o)
-        })
-        .collect();
+    let cols = crate::offsets(fields.iter().map(|f| f.count));
+    let offs = crate::offsets(fields.iter().map(|f| f.count * f.size));
     let body = &bytes[pos..];
     let mut out = Vec::with_capacity(n.min(body.len()));
     match data.as_str() {

@@ -433,14 +433,7 @@ fn read_binary(body: &[u8], elements: &[Element], takes: &[Take], big: bool) -> 
             .collect();
         if let (Take::Xyz(xyz), Some(types)) = (take, fixed) {
             // Fixed stride (the common case): one slice per vertex.
-            let offs: Vec<usize> = types
-                .iter()
-                .scan(0, |a, t| {
-                    let o = *a;
-                    *a += t.size();
-                    Some(o)
-                })
-                .collect();
+            let offs = crate::offsets(types.iter().map(|t| t.size()));
             let stride: usize = types.iter().map(|t| t.size()).sum();
             let data = &body[pos.min(body.len())..];
             let complete = data.len().checked_div(stride).unwrap_or(e.count);

@@ -505,6 +505,17 @@ impl<'r> Builder<'r> {
     }
 
     /// World point of (along u, perpendicular p) for an edge's axis.
+    /// A passage between rectangles `a` and `b`, recorded in both directions (`normal` points into `b`).
+    fn connect(&mut self, a: usize, b: usize, centre: [f64; 2], normal: [f64; 2]) {
+        self.connections.push(Connection { a, b, centre, normal });
+        self.connections.push(Connection {
+            a: b,
+            b: a,
+            centre,
+            normal: [-normal[0], -normal[1]],
+        });
+    }
+
     fn xy(along: usize, u: f64, p: f64) -> (f64, f64) {
         if along == 0 {
             (u, p)
@@ -579,18 +590,7 @@ impl<'r> Builder<'r> {
                     n[1 - e.along] = e.s;
                     if self.rects[qi].room == self.rects[ri].room {
                         if ri < qi {
-                            self.connections.push(Connection {
-                                a: ri,
-                                b: qi,
-                                centre: [cx, cy],
-                                normal: n,
-                            });
-                            self.connections.push(Connection {
-                                a: qi,
-                                b: ri,
-                                centre: [cx, cy],
-                                normal: [-n[0], -n[1]],
-                            });
+                            self.connect(ri, qi, [cx, cy], n);
                         }
                         continue;
                     }
@@ -608,18 +608,7 @@ impl<'r> Builder<'r> {
                         kind: OpeningKind::Door,
                     };
                     let (dx, dy) = Self::xy(e.along, u0 + dw * 0.5, e.c);
-                    self.connections.push(Connection {
-                        a: ri,
-                        b: qi,
-                        centre: [dx, dy],
-                        normal: n,
-                    });
-                    self.connections.push(Connection {
-                        a: qi,
-                        b: ri,
-                        centre: [dx, dy],
-                        normal: [-n[0], -n[1]],
-                    });
+                    self.connect(ri, qi, [dx, dy], n);
                     // Keep furniture out of the swing zone on both sides.
                     let (ax, ay) = Self::xy(e.along, u0 - 0.1, e.c - 0.9);
                     let (bx, by) = Self::xy(e.along, u0 + dw + 0.1, e.c + 0.9);
