@@ -44,24 +44,26 @@ fn time_it(reps: usize, mut f: impl FnMut()) -> f64 {
     best
 }
 
+/// faer's own GEMM, `c (m×n) = a (m×k) · b (k×n)`, row-major, in one call.
+fn faer_gemm(c: &mut [f32], a: &[f32], b: &[f32], (m, k, n): (usize, usize, usize), threads: usize) {
+    faer::linalg::matmul::matmul(
+        faer::MatMut::from_row_major_slice_mut(c, m, n),
+        faer::Accum::Replace,
+        faer::MatRef::from_row_major_slice(a, m, k),
+        faer::MatRef::from_row_major_slice(b, k, n),
+        1.0f32,
+        faer::Par::rayon(threads),
+    )
+}
+
+/// The engine's matrix products against faer: against its 1024³ throughput, and against faer itself on
+/// the same shape (thin shapes are bound by memory traffic, for faer as much as for the engine).
 fn gemm_report(threads: usize) {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
     pool.install(|| {
         let n = 1024;
-        let a = vec![0.5f32; n * n];
-        let b = vec![0.25f32; n * n];
-        let mut c = vec![0.0f32; n * n];
-        let t_faer = time_it(10, || {
-            faer::linalg::matmul::matmul(
-                faer::MatMut::from_row_major_slice_mut(&mut c, n, n),
-                faer::Accum::Replace,
-                faer::MatRef::from_row_major_slice(&a, n, n),
-                faer::MatRef::from_row_major_slice(&b, n, n),
-                1.0f32,
-                faer::Par::rayon(threads),
-            )
-        });
-        let peak = gflops(n, n, n, t_faer);
+        let (a, b, mut c) = (vec![0.5f32; n * n], vec![0.25f32; n * n], vec![0.0f32; n * n]);
+        let peak = gflops(n, n, n, time_it(10, || faer_gemm(&mut c, &a, &b, (n, n, n), threads)));
         println!("faer f32 GEMM 1024³, Par::rayon({threads}): {peak:.1} GFLOP/s (reference throughput)");
         // the engine's GEMM shapes: (rows, k) · (k, n)ᵀ through tensor::matmul_nt (fixed row chunks)
         for &(m, k, nn, what) in &[
@@ -79,13 +81,26 @@ fn gemm_report(threads: usize) {
         ] {
             let x = vec![0.5f32; m * k];
             let w = vec![0.25f32; nn * k];
-            let t = time_it(10, || {
-                std::hint::black_box(matmul_nt(&x, m, k, &w, nn));
-            });
-            let g = gflops(m, k, nn, t);
+            let mut out = vec![0.0f32; m * nn];
+            let ours = gflops(
+                m,
+                k,
+                nn,
+                time_it(10, || {
+                    std::hint::black_box(matmul_nt(&x, m, k, &w, nn));
+                }),
+            );
+            let theirs = gflops(
+                m,
+                k,
+                nn,
+                time_it(10, || faer_gemm(&mut out, &x, &w, (m, k, nn), threads)),
+            );
             println!(
-                "  {what:48} ({m}×{k})·({k}×{nn}): {g:7.1} GFLOP/s = {:5.1} % of faer peak",
-                100.0 * g / peak
+                "  {what:48} ({m}×{k})·({k}×{nn}): {ours:7.1} GFLOP/s = {:5.1} % of faer peak, {:5.1} % of faer \
+                 on this shape ({theirs:.1})",
+                100.0 * ours / peak,
+                100.0 * ours / theirs
             );
         }
     });

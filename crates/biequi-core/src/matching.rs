@@ -5,7 +5,7 @@ use rayon::prelude::*;
 use crate::config::ModelConfig;
 use crate::error::WeightsError;
 use crate::layers::{Feats, Linear};
-use crate::tensor::{dot, matmul_nt};
+use crate::tensor::{dot, exp_nonpositive_f64, ln_positive_f64, matmul_nt, use_avx2};
 use crate::weights::{Init, Vb};
 
 /// A superpoint pair from coarse matching.
@@ -158,7 +158,25 @@ fn log_assignment(zz: &[f64], u: &[f64], v: &[f64], norm: f64) -> Vec<f32> {
 /// `zmax_i + vmax + ln Σ_j exp(Z_ij − zmax_i)·exp(v_j − vmax)` — the same quantity, with the
 /// exponentials of Z computed once instead of every iteration. A row whose sum could underflow
 /// (< 1e-200) is recomputed with the plain log-sum-exp, so the result never loses a dominant term.
+/// exp and ln are the branch-free [`exp_nonpositive_f64`] / [`ln_positive_f64`], so the loops vectorise;
+/// an AVX2 build runs where the CPU has it, bitwise equal to the baseline one.
 pub fn sinkhorn(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec<f32> {
+    #[cfg(target_arch = "x86_64")]
+    if use_avx2() {
+        // SAFETY: the CPU supports AVX2 and FMA (`use_avx2` checked it at runtime).
+        return unsafe { sinkhorn_avx2(z, m, n, alpha, iters) };
+    }
+    sinkhorn_body(z, m, n, alpha, iters)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn sinkhorn_avx2(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec<f32> {
+    sinkhorn_body(z, m, n, alpha, iters)
+}
+
+#[inline(always)]
+fn sinkhorn_body(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec<f32> {
     let (mr, nc) = (m + 1, n + 1);
     let Transport {
         zz,
@@ -166,63 +184,86 @@ pub fn sinkhorn(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec<
         log_nu,
         norm,
     } = Transport::new(z, m, n, alpha);
-    let rmax: Vec<f64> = (0..mr)
-        .map(|a| {
-            zz[a * nc..(a + 1) * nc]
-                .iter()
-                .copied()
-                .fold(f64::NEG_INFINITY, f64::max)
-        })
-        .collect();
-    let cmax: Vec<f64> = (0..nc)
-        .map(|b| (0..mr).map(|a| zz[a * nc + b]).fold(f64::NEG_INFINITY, f64::max))
-        .collect();
-    let kr: Vec<f64> = (0..mr * nc).map(|i| (zz[i] - rmax[i / nc]).exp()).collect();
-    // column-major copy for the v update
-    let mut kc = vec![0.0f64; mr * nc];
-    for a in 0..mr {
-        for b in 0..nc {
-            kc[b * mr + a] = (zz[a * nc + b] - cmax[b]).exp();
+    let mut rmax = vec![f64::NEG_INFINITY; mr];
+    let mut cmax = vec![f64::NEG_INFINITY; nc];
+    for (row, rm) in zz.chunks_exact(nc).zip(rmax.iter_mut()) {
+        for (&x, cm) in row.iter().zip(cmax.iter_mut()) {
+            *rm = rm.max(x);
+            *cm = cm.max(x);
+        }
+    }
+    // Both kernels are stored with the *other* index major, so each half-step is a sequence of axpys
+    // (`sums += k_row · w_b`), vectorised across the rows being updated and summed in index order.
+    // kr_t[b][a] = exp(Z_ab − rmax_a) updates u; kc_t[a][b] = exp(Z_ab − cmax_b) updates v.
+    let mut kr = vec![0.0f64; mr * nc];
+    let mut kc_t = vec![0.0f64; mr * nc];
+    for (((row, kr_row), kc_row), &rm) in zz
+        .chunks_exact(nc)
+        .zip(kr.chunks_exact_mut(nc))
+        .zip(kc_t.chunks_exact_mut(nc))
+        .zip(&rmax)
+    {
+        for (((&x, r), c), &cm) in row.iter().zip(kr_row.iter_mut()).zip(kc_row.iter_mut()).zip(&cmax) {
+            *r = exp_nonpositive_f64(x - rm);
+            *c = exp_nonpositive_f64(x - cm);
+        }
+    }
+    let mut kr_t = vec![0.0f64; nc * mr];
+    for (a, row) in kr.chunks_exact(nc).enumerate() {
+        for (b, &x) in row.iter().enumerate() {
+            kr_t[b * mr + a] = x;
         }
     }
     let mut u = vec![0.0f64; mr];
     let mut v = vec![0.0f64; nc];
-    let mut scratch = Vec::new();
+    let (mut weights, mut sums) = (Vec::new(), Vec::new());
     for _ in 0..iters {
-        half_step(&mut u, &kr, &rmax, &v, &log_mu, &mut scratch, |a| {
+        half_step(&mut u, &kr_t, &rmax, &v, &log_mu, (&mut weights, &mut sums), |a| {
             lse((0..nc).map(|b| zz[a * nc + b] + v[b]))
         });
-        half_step(&mut v, &kc, &cmax, &u, &log_nu, &mut scratch, |b| {
+        half_step(&mut v, &kc_t, &cmax, &u, &log_nu, (&mut weights, &mut sums), |b| {
             lse((0..mr).map(|a| zz[a * nc + b] + u[a]))
         });
     }
     log_assignment(&zz, &u, &v, norm)
 }
 
-/// One Sinkhorn half-update: `out_a = log_marg_a − LSE_b(Z_ab + other_b)` for every row `a` of `k`
-/// (`k_ab = exp(Z_ab − kmax_a)`, rows of length `other.len()`); `exact(a)` is the plain log-sum-exp used
-/// when the fast sum could underflow.
+/// One Sinkhorn half-update: `out_a = log_marg_a − LSE_b(Z_ab + other_b)` for every `a`, with
+/// `k[b][a] = exp(Z_ab − kmax_a)` (`other.len()` rows of `out.len()`); `exact(a)` is the plain log-sum-exp
+/// used when the fast sum could underflow. `weights` and `sums` are scratch buffers.
+#[inline(always)]
 fn half_step(
     out: &mut [f64],
     k: &[f64],
     kmax: &[f64],
     other: &[f64],
     log_marg: &[f64],
-    scratch: &mut Vec<f64>,
+    (weights, sums): (&mut Vec<f64>, &mut Vec<f64>),
     exact: impl Fn(usize) -> f64,
 ) {
-    let omax = other.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    scratch.clear();
-    scratch.extend(other.iter().map(|o| (o - omax).exp()));
-    let w = other.len();
-    for (a, o) in out.iter_mut().enumerate() {
-        let s: f64 = k[a * w..(a + 1) * w]
-            .iter()
-            .zip(scratch.iter())
-            .map(|(x, y)| x * y)
-            .sum();
-        let l = if s > 1e-200 { kmax[a] + omax + s.ln() } else { exact(a) };
-        *o = log_marg[a] - l;
+    // Plain loops, not iterator adapters: their closures would not inherit an AVX2 caller's features.
+    let mut omax = f64::NEG_INFINITY;
+    for &o in other {
+        omax = omax.max(o);
+    }
+    weights.resize(other.len(), 0.0);
+    for (w, &o) in weights.iter_mut().zip(other) {
+        *w = exp_nonpositive_f64(o - omax);
+    }
+    sums.clear();
+    sums.resize(out.len(), 0.0);
+    for (row, &w) in k.chunks_exact(out.len()).zip(weights.iter()) {
+        for (s, &x) in sums.iter_mut().zip(row) {
+            *s += x * w;
+        }
+    }
+    for ((o, &s), (&km, &lm)) in out.iter_mut().zip(sums.iter()).zip(kmax.iter().zip(log_marg)) {
+        *o = lm - (km + omax + ln_positive_f64(s));
+    }
+    for (a, &s) in sums.iter().enumerate() {
+        if s <= 1e-200 {
+            out[a] = log_marg[a] - exact(a);
+        }
     }
 }
 
@@ -370,6 +411,23 @@ mod tests {
             let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
             assert!(worst < 2e-5, "m={m} n={n} worst {worst}");
         }
+    }
+
+    /// The AVX2 build of the Sinkhorn loop is bitwise the baseline one.
+    #[test]
+    fn sinkhorn_avx2_matches_baseline_bitwise() {
+        let mut r = SplitMix64::new(4);
+        let z: Vec<f32> = (0..64 * 50)
+            .map(|_| ((r.uniform() * 2.0 - 1.0) * 30.0) as f32)
+            .collect();
+        crate::tensor::set_scalar_only(true);
+        let base = sinkhorn(&z, 64, 50, 0.7, 100);
+        crate::tensor::set_scalar_only(false);
+        assert_eq!(
+            base,
+            sinkhorn(&z, 64, 50, 0.7, 100),
+            "AVX2 and baseline Sinkhorn differ"
+        );
     }
 
     #[test]

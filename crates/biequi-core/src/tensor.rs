@@ -149,6 +149,75 @@ pub fn exp_f32(x: f32) -> f32 {
     p * scale
 }
 
+/// `eˣ` in float64 for `x ≤ 0` without a libm call, branch-free like [`exp_f32`] so loops vectorise:
+/// `x = k·ln2 + r`, `|r| ≤ ln2/2`, Taylor series to degree 13 (truncation < 5e-18). Relative error
+/// ≤ 2 ulp; 0 below −708, where eˣ is subnormal (< 3.4e-308); NaN stays NaN.
+#[inline(always)]
+pub fn exp_nonpositive_f64(x: f64) -> f64 {
+    const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5·2^52: adding it rounds to an integer held in the low bits
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1; // fdlibm's split of ln 2: k·LN2_HI is exact
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    let t = x * std::f64::consts::LOG2_E + MAGIC;
+    let k = t - MAGIC;
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let mut p = INV_FACTORIALS[13];
+    for c in INV_FACTORIALS[..13].iter().rev() {
+        p = p * r + c;
+    }
+    let ki = t.to_bits().wrapping_sub(MAGIC.to_bits());
+    let scale = f64::from_bits(ki.wrapping_add(1023) << 52);
+    if x < -708.0 {
+        0.0
+    } else {
+        p * scale
+    }
+}
+
+/// `ln s` in float64 for positive normal `s` without a libm call, branch-free so loops vectorise:
+/// `s = m·2ᵉ` with `m ∈ [√½, √2)`, `ln m = 2·atanh((m−1)/(m+1))` by its odd series to degree 21
+/// (truncation < 1e-18). Relative error ≤ 2 ulp. Zero, negative, subnormal and non-finite inputs give
+/// meaningless finite values: callers select those out.
+#[inline(always)]
+pub fn ln_positive_f64(s: f64) -> f64 {
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    let bits = s.to_bits();
+    // e = ⌊log₂(s/√½)⌋ from the bit pattern; m = s·2⁻ᵉ
+    let e = (bits.wrapping_sub(std::f64::consts::FRAC_1_SQRT_2.to_bits()) as i64) >> 52;
+    let m = f64::from_bits(bits.wrapping_sub((e as u64) << 52));
+    let ef = f64::from_bits(MAGIC.to_bits().wrapping_add(e as u64)) - MAGIC; // e as f64, vectorisable
+    let f = (m - 1.0) / (m + 1.0);
+    let f2 = f * f;
+    let mut p = INV_ODD[10];
+    for c in INV_ODD[..10].iter().rev() {
+        p = p * f2 + c;
+    }
+    let ln_m = 2.0 * f * p;
+    ef * LN2_HI + (ef * LN2_LO + ln_m)
+}
+
+/// `1/n!` for `n ≤ 13`: the Taylor coefficients of [`exp_nonpositive_f64`].
+const INV_FACTORIALS: [f64; 14] = {
+    let (mut c, mut fact, mut n) = ([1.0f64; 14], 1.0f64, 1);
+    while n < 14 {
+        fact *= n as f64;
+        c[n] = 1.0 / fact;
+        n += 1;
+    }
+    c
+};
+
+/// `1/(2k+1)` for `k ≤ 10`: the atanh series coefficients of [`ln_positive_f64`].
+const INV_ODD: [f64; 11] = {
+    let (mut c, mut k) = ([1.0f64; 11], 0);
+    while k < 11 {
+        c[k] = 1.0 / (2 * k + 1) as f64;
+        k += 1;
+    }
+    c
+};
+
 /// `x ← σ(x + b)` over rows of width `b.len()`.
 #[inline]
 pub fn sigmoid_bias_rows(x: &mut [f32], b: &[f32]) {
@@ -371,6 +440,47 @@ mod tests {
         );
         assert!(exp_f32(f32::NEG_INFINITY) >= 0.0 && exp_f32(f32::INFINITY).is_finite());
         assert!((sigmoid(0.0) - 0.5).abs() < 1e-7 && sigmoid(-200.0) >= 0.0 && sigmoid(200.0) <= 1.0);
+    }
+
+    /// The float64 exp and ln agree with libm to a few ulp over their whole domain, edges included.
+    #[test]
+    fn exp_and_ln_f64_are_accurate() {
+        let mut r = SplitMix64::new(5);
+        let (mut worst_exp, mut worst_ln) = (0.0f64, 0.0f64);
+        for i in 0..400_000 {
+            let x = if i % 2 == 0 {
+                -708.0 * r.uniform()
+            } else {
+                -2.0 * r.uniform()
+            };
+            let e = x.exp();
+            worst_exp = worst_exp.max((exp_nonpositive_f64(x) - e).abs() / e);
+            // s spans every binade from 1e-300 to 1e300, and the neighbourhood of 1
+            let s = if i % 2 == 0 {
+                10f64.powf(600.0 * r.uniform() - 300.0)
+            } else {
+                0.5 + r.uniform()
+            };
+            let l = s.ln();
+            worst_ln = worst_ln.max((ln_positive_f64(s) - l).abs() / l.abs().max(f64::MIN_POSITIVE));
+        }
+        assert!(worst_exp < 5e-16, "exp: worst relative error {worst_exp:e}");
+        assert!(worst_ln < 5e-16, "ln: worst relative error {worst_ln:e}");
+        assert_eq!(exp_nonpositive_f64(0.0), 1.0);
+        assert_eq!(exp_nonpositive_f64(f64::NEG_INFINITY), 0.0);
+        assert!(exp_nonpositive_f64(f64::NAN).is_nan());
+        assert_eq!(ln_positive_f64(1.0), 0.0);
+        for s in [
+            f64::MIN_POSITIVE,
+            f64::MAX,
+            std::f64::consts::SQRT_2,
+            std::f64::consts::FRAC_1_SQRT_2,
+        ] {
+            assert!(
+                (ln_positive_f64(s) - s.ln()).abs() <= 4.0 * f64::EPSILON * s.ln().abs(),
+                "ln {s}"
+            );
+        }
     }
 
     #[test]
