@@ -195,6 +195,7 @@ fn sinkhorn_body(z: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec
     // Both kernels are stored with the *other* index major, so each half-step is a sequence of axpys
     // (`sums += k_row · w_b`), vectorised across the rows being updated and summed in index order.
     // kr_t[b][a] = exp(Z_ab − rmax_a) updates u; kc_t[a][b] = exp(Z_ab − cmax_b) updates v.
+    // Both are exponentiated in row order (contiguous, so the exp vectorises); kr is then transposed.
     let mut kr = vec![0.0f64; mr * nc];
     let mut kc_t = vec![0.0f64; mr * nc];
     for (((row, kr_row), kc_row), &rm) in zz

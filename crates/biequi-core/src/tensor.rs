@@ -154,17 +154,14 @@ pub fn exp_f32(x: f32) -> f32 {
 /// ≤ 2 ulp; 0 below −708, where eˣ is subnormal (< 3.4e-308); NaN stays NaN.
 #[inline(always)]
 pub fn exp_nonpositive_f64(x: f64) -> f64 {
-    const MAGIC: f64 = 6_755_399_441_055_744.0; // 1.5·2^52: adding it rounds to an integer held in the low bits
-    const LN2_HI: f64 = 6.931_471_803_691_238e-1; // fdlibm's split of ln 2: k·LN2_HI is exact
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
-    let t = x * std::f64::consts::LOG2_E + MAGIC;
-    let k = t - MAGIC;
+    let t = x * std::f64::consts::LOG2_E + ROUND_MAGIC_F64;
+    let k = t - ROUND_MAGIC_F64;
     let r = (x - k * LN2_HI) - k * LN2_LO;
     let mut p = INV_FACTORIALS[13];
     for c in INV_FACTORIALS[..13].iter().rev() {
         p = p * r + c;
     }
-    let ki = t.to_bits().wrapping_sub(MAGIC.to_bits());
+    let ki = t.to_bits().wrapping_sub(ROUND_MAGIC_F64.to_bits());
     let scale = f64::from_bits(ki.wrapping_add(1023) << 52);
     if x < -708.0 {
         0.0
@@ -179,14 +176,11 @@ pub fn exp_nonpositive_f64(x: f64) -> f64 {
 /// meaningless finite values: callers select those out.
 #[inline(always)]
 pub fn ln_positive_f64(s: f64) -> f64 {
-    const MAGIC: f64 = 6_755_399_441_055_744.0;
-    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
     let bits = s.to_bits();
     // e = ⌊log₂(s/√½)⌋ from the bit pattern; m = s·2⁻ᵉ
     let e = (bits.wrapping_sub(std::f64::consts::FRAC_1_SQRT_2.to_bits()) as i64) >> 52;
     let m = f64::from_bits(bits.wrapping_sub((e as u64) << 52));
-    let ef = f64::from_bits(MAGIC.to_bits().wrapping_add(e as u64)) - MAGIC; // e as f64, vectorisable
+    let ef = f64::from_bits(ROUND_MAGIC_F64.to_bits().wrapping_add(e as u64)) - ROUND_MAGIC_F64; // e as f64, vectorisable
     let f = (m - 1.0) / (m + 1.0);
     let f2 = f * f;
     let mut p = INV_ODD[10];
@@ -196,6 +190,12 @@ pub fn ln_positive_f64(s: f64) -> f64 {
     let ln_m = 2.0 * f * p;
     ef * LN2_HI + (ef * LN2_LO + ln_m)
 }
+
+/// 1.5·2^52: adding it to an f64 of magnitude < 2^51 rounds it to an integer held in the low mantissa bits.
+const ROUND_MAGIC_F64: f64 = 6_755_399_441_055_744.0;
+/// fdlibm's split of ln 2: `k·LN2_HI` is exact for |k| < 2^11.
+const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
 
 /// `1/n!` for `n ≤ 13`: the Taylor coefficients of [`exp_nonpositive_f64`].
 const INV_FACTORIALS: [f64; 14] = {
@@ -339,9 +339,8 @@ pub fn sincos_f32(x: f32) -> (f32, f32) {
     const PIO2_HI: f64 = std::f64::consts::FRAC_PI_2;
     const PIO2_LO: f64 = 6.123_233_995_736_766e-17;
     // Round to nearest with the 1.5·2^52 trick (exact for |x| < 2^50; libm's `round` is a call).
-    const MAGIC: f64 = 6_755_399_441_055_744.0;
     let x = x as f64;
-    let q = (x * FRAC_2_PI + MAGIC) - MAGIC;
+    let q = (x * FRAC_2_PI + ROUND_MAGIC_F64) - ROUND_MAGIC_F64;
     let r = (x - q * PIO2_HI) - q * PIO2_LO;
     let r2 = r * r;
     // Taylor series to degree 17/16 on |r| ≤ π/4: truncation error < 1e-17.

@@ -504,7 +504,6 @@ impl<'r> Builder<'r> {
         self.rects.iter().any(|r| r.contains(x, y, 0.0))
     }
 
-    /// World point of (along u, perpendicular p) for an edge's axis.
     /// A passage between rectangles `a` and `b`, recorded in both directions (`normal` points into `b`).
     fn connect(&mut self, a: usize, b: usize, centre: [f64; 2], normal: [f64; 2]) {
         self.connections.push(Connection { a, b, centre, normal });
@@ -516,6 +515,7 @@ impl<'r> Builder<'r> {
         });
     }
 
+    /// World point of (along u, perpendicular p) for an edge's axis.
     fn xy(along: usize, u: f64, p: f64) -> (f64, f64) {
         if along == 0 {
             (u, p)
