@@ -6,8 +6,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Optional
 
+import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy.spatial import cKDTree
 
 from . import geometry
 from .geometry import CloudGeometry
@@ -26,20 +28,34 @@ class LossConfig:
 
 def patch_overlap(gx: CloudGeometry, gy: CloudGeometry, t_ref_src: torch.Tensor, dense_level: int,
                   radius: float) -> torch.Tensor:
-    """(N_sx, N_sy): ½ (share of patch i's dense points with a match in patch j + the converse)."""
+    """(N_sx, N_sy): ½ (share of patch i's dense points with a match in patch j + the converse).
+
+    Matches come from a k-d tree and are confirmed by the exact distance, so the cost follows the number of
+    close pairs instead of N_dx × N_dy (it was a third of a training step's forward pass as a dense cdist)."""
     t_centred = geometry.translation(-gx.centroid) @ t_ref_src @ geometry.translation(gy.centroid)
-    dx = gx.level_points[dense_level]
-    dy = geometry.apply(t_centred, gy.level_points[dense_level])
-    close = (torch.cdist(dx, dy) < radius).double()                     # (N_dx, N_dy)
-    owner_x = geometry.knn(dx, gx.superpoints, 1)[:, 0]
-    owner_y = geometry.knn(gy.level_points[dense_level], gy.superpoints, 1)[:, 0]
-    onehot_x = F.one_hot(owner_x, gx.superpoints.shape[0]).double()     # (N_dx, N_sx)
-    onehot_y = F.one_hot(owner_y, gy.superpoints.shape[0]).double()
-    x_hits = ((close @ onehot_y) > 0).double()                          # dense x has a match in patch j
-    y_hits = ((close.T @ onehot_x) > 0).double()
-    ov_x = (onehot_x.T @ x_hits) / onehot_x.sum(0)[:, None]             # (N_sx, N_sy)
-    ov_y = ((onehot_y.T @ y_hits) / onehot_y.sum(0)[:, None]).T
-    return 0.5 * (ov_x + ov_y)
+    dx = gx.level_points[dense_level].numpy()
+    dy = geometry.apply(t_centred, gy.level_points[dense_level]).numpy()
+    owner_x = geometry.knn(gx.level_points[dense_level], gx.superpoints, 1)[:, 0].numpy()
+    owner_y = geometry.knn(gy.level_points[dense_level], gy.superpoints, 1)[:, 0].numpy()
+    n_sx, n_sy = gx.superpoints.shape[0], gy.superpoints.shape[0]
+    # Candidates within a slightly larger radius, then the strict test on directly computed distances.
+    close = cKDTree(dx).sparse_distance_matrix(cKDTree(dy), radius * (1 + 1e-9), output_type="ndarray")
+    a, b = close["i"], close["j"]
+    keep = np.sqrt(((dx[a] - dy[b]) ** 2).sum(-1)) < radius
+    a, b = a[keep], b[keep]
+
+    def share(rows, owner_rows, cols, n_rows, n_cols):
+        # share[i, j]: fraction of patch i's points with at least one match owned by patch j.
+        hits = np.zeros((len(owner_rows), n_cols), dtype=bool)
+        hits[rows, cols] = True
+        point, patch = np.nonzero(hits)
+        counts = np.zeros((n_rows, n_cols))
+        np.add.at(counts, (owner_rows[point], patch), 1.0)
+        return counts / np.bincount(owner_rows, minlength=n_rows)[:, None]
+
+    ov_x = share(a, owner_x, owner_y[b], n_sx, n_sy)
+    ov_y = share(b, owner_y, owner_x[a], n_sy, n_sx).T
+    return torch.from_numpy(0.5 * (ov_x + ov_y))
 
 
 def circle_loss(fx: torch.Tensor, fy: torch.Tensor, overlap: torch.Tensor, cfg: LossConfig) -> torch.Tensor:

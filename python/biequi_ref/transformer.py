@@ -20,7 +20,11 @@ def sinusoid(u: torch.Tensor, dim: int) -> torch.Tensor:
     t = torch.arange(dim // 2, dtype=u.dtype, device=u.device)
     omega = torch.exp(-2.0 * t * math.log(10000.0) / dim)
     x = u[..., None] * omega
-    return torch.stack([torch.sin(x), torch.cos(x)], -1).flatten(-2)
+    # Written in place: torch.stack on a new last axis of size 2 is a slow strided copy on the CPU.
+    out = torch.empty(x.shape + (2,), dtype=u.dtype, device=u.device)
+    torch.sin(x, out=out[..., 0])
+    torch.cos(x, out=out[..., 1])
+    return out.flatten(-2)
 
 
 def geometric_indices(points: torch.Tensor, config: ModelConfig):
@@ -60,7 +64,9 @@ class GeometricEmbedding(nn.Module):
         d = self.config.geo_dim
         r = self.dist_proj(sinusoid(rho.to(dtype), d))
         if alpha is not None:
-            r = r + self.angle_proj(sinusoid(alpha.to(dtype), d)).amax(dim=2)
+            # max with indices, not amax: the same values, and a backward pass that is a scatter instead of a
+            # tie mask over the (N, N, k_a, d_g) tensor (half the embedding's training cost).
+            r = r + self.angle_proj(sinusoid(alpha.to(dtype), d)).max(dim=2).values
         return r                                                          # (N, N, d_g)
 
 
