@@ -69,8 +69,10 @@ fn benches(c: &mut Criterion) {
     g.bench_function("sinkhorn_64x64", |b| {
         b.iter(|| sinkhorn(&z, 64, 64, 1.0, cfg.sinkhorn_iterations))
     });
-    let opts = RegisterOptions::default().with_threads(threads);
-    g.bench_function("end_to_end", |b| b.iter(|| reg.register_with(&x, &y, &opts)));
+    let every_point = RegisterOptions::default().with_threads(threads).with_max_points(0);
+    g.bench_function("end_to_end", |b| b.iter(|| reg.register_with(&x, &y, &every_point)));
+    let thinned = RegisterOptions::default().with_threads(threads);
+    g.bench_function("end_to_end_thinned", |b| b.iter(|| reg.register_with(&x, &y, &thinned)));
     g.finish();
 }
 

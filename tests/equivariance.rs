@@ -81,10 +81,17 @@ fn check_pose(
 }
 
 /// The protocol on one pair; returns the worst deviations.
-fn protocol(reg: &Registrar, x: &[[f64; 3]], y: &[[f64; 3]], random_pairs: usize, name: &str, strict: Strict) -> Worst {
-    let opts = RegisterOptions::default();
+fn protocol(
+    reg: &Registrar,
+    opts: &RegisterOptions,
+    x: &[[f64; 3]],
+    y: &[[f64; 3]],
+    random_pairs: usize,
+    name: &str,
+    strict: Strict,
+) -> Worst {
     let base = reg
-        .register_with(x, y, &opts)
+        .register_with(x, y, opts)
         .unwrap_or_else(|e| panic!("{name}: base registration: {e}"));
     assert!(base.correspondences.len() >= 3);
     let mut w = Worst::default();
@@ -96,7 +103,7 @@ fn protocol(reg: &Registrar, x: &[[f64; 3]], y: &[[f64; 3]], random_pairs: usize
         };
         check_pose(
             reg,
-            &opts,
+            opts,
             x,
             y,
             &base,
@@ -108,7 +115,7 @@ fn protocol(reg: &Registrar, x: &[[f64; 3]], y: &[[f64; 3]], random_pairs: usize
         );
         check_pose(
             reg,
-            &opts,
+            opts,
             x,
             y,
             &base,
@@ -125,7 +132,7 @@ fn protocol(reg: &Registrar, x: &[[f64; 3]], y: &[[f64; 3]], random_pairs: usize
         let t2 = random_pose(&mut rng, 10.0);
         check_pose(
             reg,
-            &opts,
+            opts,
             x,
             y,
             &base,
@@ -158,7 +165,11 @@ fn protocol(reg: &Registrar, x: &[[f64; 3]], y: &[[f64; 3]], random_pairs: usize
 fn equivariance_tiny_generated_pair() {
     let reg = Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 3)).unwrap();
     let (x, y) = room_pair(12_000, 7);
-    protocol(&reg, &x, &y, 50, "tiny/generated", Strict::Identical);
+    // Every input point: with the default thinning this random model's winning hypothesis rests on 9
+    // correspondences, several on one reference point, an ill-conditioned fit whose rounding under a
+    // rotation moves it by radians. The thinning itself is covered by the small and real-pair runs below.
+    let opts = RegisterOptions::default().with_max_points(0);
+    protocol(&reg, &opts, &x, &y, 50, "tiny/generated", Strict::Identical);
 }
 
 #[test]
@@ -167,7 +178,15 @@ fn equivariance_small_generated_pair() {
     let (x, y) = room_pair_radius(12_000, 8, 1.8);
     // `small` has ~10⁵ coarse scores whose float32 near-ties (relative gaps ~1e-7) can swap under a
     // rotation's rounding; see the module docs of the report. Identical on ≥ 90 % of poses.
-    protocol(&reg, &x, &y, 50, "small/generated", Strict::MostPoses);
+    protocol(
+        &reg,
+        &RegisterOptions::default(),
+        &x,
+        &y,
+        50,
+        "small/generated",
+        Strict::MostPoses,
+    );
 }
 
 #[test]
@@ -184,6 +203,14 @@ fn equivariance_real_3dmatch_pairs() {
         if i > 0 && !all {
             break;
         }
-        protocol(&reg, x, y, 50, &format!("tiny/{name}"), Strict::Identical);
+        protocol(
+            &reg,
+            &RegisterOptions::default(),
+            x,
+            y,
+            50,
+            &format!("tiny/{name}"),
+            Strict::Identical,
+        );
     }
 }

@@ -103,7 +103,8 @@ fn parity_with_reference_golden_vectors() {
     let x = pts(&golden["ref.points"]);
     let y = pts(&golden["src.points"]);
     let (result, trace) = reg
-        .register_traced(&x, &y, &RegisterOptions::default())
+        // The reference's `register` sees its inputs as they are: compare the model, not the thinning.
+        .register_traced(&x, &y, &RegisterOptions::default().with_max_points(0))
         .expect("registration runs");
     let cfg = reg.config().clone();
     let mut ck = Checker {

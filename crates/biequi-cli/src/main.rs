@@ -53,6 +53,10 @@ pub struct ModelArgs {
     /// 0.3 for outdoor LiDAR.
     #[arg(long, value_name = "M")]
     pub voxel_size: Option<f64>,
+    /// Thin each cloud to at most N points, as the training data were (0: use every point; default:
+    /// 6000, the training cap of biequi-small).
+    #[arg(long, value_name = "N")]
+    pub max_points: Option<usize>,
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,

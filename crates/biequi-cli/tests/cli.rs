@@ -1,5 +1,7 @@
 //! The `biequi` binary end to end: exit codes, messages, --json shape, files written, a real
 //! registration with the tiny golden model (tests/golden), and `eval` on a small 3DMatch layout.
+//! Runs compared with the reference's golden transform pass `--max-points 0`: the reference takes its input
+//! as given, the CLI thins by default.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -172,6 +174,8 @@ fn register_json_shape_and_files_match_the_golden_transform() {
         s(&sp),
         "--weights",
         s(&w),
+        "--max-points",
+        "0",
         "--json",
         "--threads",
         "2",
@@ -236,7 +240,7 @@ fn register_human_output_and_other_formats() {
     let sn = d.path().join("src.npy");
     biequi_io::write_npy(&sn, &y).unwrap();
     let w = tiny();
-    let o = biequi(&["register", s(&rx), s(&sn), "--weights", s(&w)]);
+    let o = biequi(&["register", s(&rx), s(&sn), "--weights", s(&w), "--max-points", "0"]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("dropped 1 point(s) with non-finite coordinates"),
@@ -324,7 +328,17 @@ fn eval_canonical_and_54_poses() {
     layout(d.path());
     let w = tiny();
     let csv = d.path().join("out.csv");
-    let o = biequi(&["eval", s(d.path()), "--weights", s(&w), "--json", "--csv", s(&csv)]);
+    let o = biequi(&[
+        "eval",
+        s(d.path()),
+        "--weights",
+        s(&w),
+        "--max-points",
+        "0",
+        "--json",
+        "--csv",
+        s(&csv),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j["overall"]["pairs"], 1, "the consecutive pair 0-1 must not count");
@@ -336,6 +350,8 @@ fn eval_canonical_and_54_poses() {
         s(d.path()),
         "--weights",
         s(&w),
+        "--max-points",
+        "0",
         "--poses",
         "54",
         "--csv",
@@ -377,7 +393,17 @@ fn eval_pair_list() {
     .unwrap();
     let w = tiny();
     let csv = d.path().join("out.csv");
-    let o = biequi(&["eval", s(&list), "--weights", s(&w), "--json", "--csv", s(&csv)]);
+    let o = biequi(&[
+        "eval",
+        s(&list),
+        "--weights",
+        s(&w),
+        "--max-points",
+        "0",
+        "--json",
+        "--csv",
+        s(&csv),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j["overall"]["pairs"], 2);

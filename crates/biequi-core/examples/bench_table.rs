@@ -137,7 +137,12 @@ fn main() {
     }
     let cfg = ModelConfig::by_name(cfg_name).expect("config: small, tiny or paper");
     let reg = Registrar::new(&ModelWeights::random(&cfg, 1)).expect("random model");
-    let opts = RegisterOptions::default().with_threads(threads);
+    // Every input point (the same work as the reference, and the heavier case), then the default thinning to
+    // the training density (`RegisterOptions::max_points`), which is what users get.
+    let modes = [
+        ("", RegisterOptions::default().with_threads(threads).with_max_points(0)),
+        (", thinned", RegisterOptions::default().with_threads(threads)),
+    ];
     let mut pairs: Vec<(String, Vec<[f64; 3]>, Vec<[f64; 3]>)> = Vec::new();
     let (x, y) = biequi_core::synthetic::room_pair_radius(160_000, 1, 1.5);
     pairs.push(("generated room".into(), x, y));
@@ -167,11 +172,12 @@ fn main() {
     println!("config {cfg_name}, {threads} thread(s), median of {reps} runs, milliseconds");
     println!("| pair                         | prepare | subsam |    knn | backbn |    geo | transf | coarse | patch  |   fine |    lgr |   total |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
-    for (name, x, y) in &pairs {
+    for ((name, x, y), (mode, opts)) in pairs.iter().flat_map(|p| modes.iter().map(move |m| (p, m))) {
+        let name = format!("{name}{mode}");
         let mut ts = Vec::new();
         let mut info = String::new();
         for i in 0..=reps {
-            match reg.register_with(x, y, &opts) {
+            match reg.register_with(x, y, opts) {
                 Ok(r) => {
                     if i > 0 {
                         ts.push(r.timings);
@@ -192,7 +198,7 @@ fn main() {
             }
         }
         if !ts.is_empty() {
-            row(name, &ts);
+            row(&name, &ts);
             println!("  ({info})");
         }
     }

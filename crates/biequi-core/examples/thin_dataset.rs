@@ -1,26 +1,18 @@
-//! Thin every fragment of a 3DMatch-layout dataset the way the trainer does (`biequi_ref.data.cap_points`):
-//! radius-subsample at `spacing` (docs/MODEL.md §2 rule, on the centred cloud in visit order), then, while
-//! more than `limit` points remain, subsample the kept points again at a 1.25× larger radius. Writes
+//! Thin every fragment of a 3DMatch-layout dataset the way the trainer does (`biequi_ref.data.cap_points`,
+//! here [`biequi_core::geometry::thin`] on the centred cloud, which `Registrar` also applies to its inputs). Writes
 //! `OUT/<scene>/<k>.npy` ((N, 3) float64, kept points in input order), the trainer's fragment cache, so a
 //! run starts without spending minutes of Python per fragment.
 //!
 //! cargo run --release -p biequi-core --example thin_dataset -- DATA OUT SPACING LIMIT
 use std::path::{Path, PathBuf};
 
-use biequi_core::geometry::{centroid, subsample_level, visit_order};
+use biequi_core::geometry::{centroid, thin};
 use rayon::prelude::*;
 
-fn thin(points: &[[f64; 3]], spacing: f64, limit: usize) -> Vec<[f64; 3]> {
+fn thin_cloud(points: &[[f64; 3]], spacing: f64, limit: usize) -> Vec<[f64; 3]> {
     let c = centroid(points);
     let centred: Vec<[f64; 3]> = points.iter().map(|p| [p[0] - c[0], p[1] - c[1], p[2] - c[2]]).collect();
-    let mut kept = subsample_level(&centred, &visit_order(&centred), spacing);
-    let mut radius = spacing;
-    while limit > 0 && kept.len() > limit {
-        radius *= 1.25;
-        kept = subsample_level(&centred, &kept, radius);
-    }
-    kept.sort_unstable();
-    kept.into_iter().map(|i| points[i]).collect()
+    thin(&centred, spacing, limit).into_iter().map(|i| points[i]).collect()
 }
 
 /// Write through a temporary file, so that an interrupted run leaves no half-written `.npy` that a rerun
@@ -58,7 +50,7 @@ fn main() {
     let t0 = std::time::Instant::now();
     jobs.par_iter().for_each(|(src, dst)| {
         let pts = biequi_io::read_point_cloud(src).unwrap_or_else(|e| panic!("{e}"));
-        write_npy_atomic(dst, &thin(&pts, spacing, limit)).unwrap();
+        write_npy_atomic(dst, &thin_cloud(&pts, spacing, limit)).unwrap();
     });
     eprintln!(
         "thinned {} fragments in {:.1} s",

@@ -131,6 +131,24 @@ pub fn subsample_level(p: &[Point], candidates: &[usize], r: f64) -> Vec<usize> 
     kept
 }
 
+/// Growth of the thinning radius per round of [`thin`].
+pub const THIN_RADIUS_GROWTH: f64 = 1.25;
+
+/// The trainer's input thinning (`biequi_ref.data.cap_points`) of a **centred** cloud: subsample at
+/// `spacing`, then, while more than `limit` points remain (`limit` 0: no cap), subsample the kept points
+/// again at a [`THIN_RADIUS_GROWTH`]× larger radius. Every round is the radius rule in visit order, so the
+/// kept set moves with the cloud under rigid motions, like every level. Returns ascending indices.
+pub fn thin(p: &[Point], spacing: f64, limit: usize) -> Vec<usize> {
+    let mut kept = subsample_level(p, &visit_order(p), spacing);
+    let mut radius = spacing;
+    while limit > 0 && kept.len() > limit {
+        radius *= THIN_RADIUS_GROWTH;
+        kept = subsample_level(p, &kept, radius);
+    }
+    kept.sort_unstable();
+    kept
+}
+
 /// The O(N·kept) oracle of [`subsample_level`].
 pub fn subsample_level_naive(p: &[Point], candidates: &[usize], r: f64) -> Vec<usize> {
     let mut kept: Vec<usize> = Vec::new();
@@ -621,6 +639,31 @@ mod tests {
                 p
             })
             .collect()
+    }
+
+    #[test]
+    fn thinning_caps_the_count_and_keeps_spacing() {
+        let p = cloud(5000, 4, false);
+        let c = centroid(&p);
+        let centred: Vec<Point> = p.iter().map(|q| [q[0] - c[0], q[1] - c[1], q[2] - c[2]]).collect();
+        let all = thin(&centred, 0.01, 0);
+        let capped = thin(&centred, 0.01, 800);
+        assert!(
+            all.len() > 800 && capped.len() <= 800 && capped.len() > 400,
+            "{} {}",
+            all.len(),
+            capped.len()
+        );
+        assert!(capped.windows(2).all(|w| w[0] < w[1]), "ascending input indices");
+        // The capped set is the radius rule at the final radius applied to the spacing round's survivors.
+        let mut r = 0.01;
+        let mut expect = subsample_level(&centred, &visit_order(&centred), r);
+        while expect.len() > 800 {
+            r *= THIN_RADIUS_GROWTH;
+            expect = subsample_level_naive(&centred, &expect, r);
+        }
+        expect.sort_unstable();
+        assert_eq!(capped, expect);
     }
 
     #[test]

@@ -47,5 +47,5 @@ pub use geometry::{Point, Rigid};
 pub use model::{Model, Timings, Trace};
 /// Re-exported so callers can use [`Rigid`] without a version mismatch.
 pub use nalgebra;
-pub use registrar::{Correspondence, RegisterOptions, Registrar, Registration};
+pub use registrar::{Correspondence, RegisterOptions, Registrar, Registration, TRAINING_POINT_LIMIT};
 pub use weights::{ModelWeights, SplitMix64};

@@ -4,10 +4,15 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::error::{Cloud, Degeneracy, Error, Result, WeightsError};
-use crate::geometry::{centroid, covariance_eigenvalues, Point, Rigid};
+use crate::geometry::{centroid, covariance_eigenvalues, thin, Point, Rigid};
 use crate::model::{Model, RunParams, Timings, Trace};
 use crate::weights::ModelWeights;
 use crate::ModelConfig;
+
+/// The per-cloud point cap that `biequi-small` was trained with (`python -m biequi_ref.train --point-limit`,
+/// after thinning at half the voxel size): the default of [`RegisterOptions::max_points`]. Denser inputs
+/// than the training data cost the model about half its inlier ratio (models/README.md).
+pub const TRAINING_POINT_LIMIT: usize = 6000;
 
 /// Options of one registration. Every field defaults to `None`, meaning "use the model's value".
 ///
@@ -30,6 +35,11 @@ pub struct RegisterOptions {
     /// LGR inlier radius in the input's units. Default: `config.acceptance_radius` (0.1 m) scaled like
     /// `voxel_size`.
     pub acceptance_radius: Option<f64>,
+    /// Thin each input to the density the model was trained at: radius subsampling at half the model's
+    /// voxel size (model units), then at growing radii until at most this many points remain — the
+    /// trainer's rule ([`geometry::thin`](crate::geometry::thin)), equivariant like every level. `None`
+    /// (default): [`TRAINING_POINT_LIMIT`]. `Some(0)`: no thinning; the model sees every input point.
+    pub max_points: Option<usize>,
     /// Worker threads. `None` (default): the current rayon pool (the global pool unless called inside
     /// `ThreadPool::install`). `Some(n)`: a pool of n threads for this call. Results do not depend on the
     /// thread count (bitwise identical; tested for 1 and 2 threads).
@@ -57,6 +67,12 @@ impl RegisterOptions {
         self.acceptance_radius = Some(r);
         self
     }
+    /// Set [`RegisterOptions::max_points`].
+    pub fn with_max_points(mut self, n: usize) -> Self {
+        self.max_points = Some(n);
+        self
+    }
+
     /// Set [`RegisterOptions::threads`].
     pub fn with_threads(mut self, n: usize) -> Self {
         self.threads = Some(n);
@@ -130,13 +146,16 @@ pub struct Registrar {
     model: Model,
 }
 
-/// A cloud after checks, centring and scaling.
+/// A cloud after checks, centring, scaling and thinning.
 struct Prepared {
     points: Vec<Point>,
+    /// Input index of each of `points`.
+    input_index: Vec<usize>,
+    /// Input coordinates of the model frame's origin.
     centroid: Point,
 }
 
-fn prepare(p: &[Point], cloud: Cloud, scale: f64, voxel: f64) -> Result<Prepared> {
+fn prepare(p: &[Point], cloud: Cloud, scale: f64, voxel: f64, max_points: usize) -> Result<Prepared> {
     if p.is_empty() {
         return Err(Error::EmptyCloud { cloud });
     }
@@ -164,7 +183,27 @@ fn prepare(p: &[Point], cloud: Cloud, scale: f64, voxel: f64) -> Result<Prepared
             kind: Degeneracy::Collinear,
         });
     }
-    Ok(Prepared { points, centroid: c })
+    if max_points == 0 {
+        return Ok(Prepared {
+            points,
+            input_index: (0..p.len()).collect(),
+            centroid: c,
+        });
+    }
+    // Thinned like the training data, then centred on what is kept, as the trainer centres its clouds.
+    let input_index = thin(&points, 0.5 * voxel, max_points);
+    let kept: Vec<Point> = input_index.iter().map(|&i| points[i]).collect();
+    let ck = centroid(&kept);
+    let points = kept
+        .iter()
+        .map(|q| [q[0] - ck[0], q[1] - ck[1], q[2] - ck[2]])
+        .collect();
+    let centroid = [c[0] + ck[0] / scale, c[1] + ck[1] / scale, c[2] + ck[2] / scale];
+    Ok(Prepared {
+        points,
+        input_index,
+        centroid,
+    })
 }
 
 impl Registrar {
@@ -210,7 +249,8 @@ impl Registrar {
         self.register_traced(reference, source, opts).map(|(r, _)| r)
     }
 
-    /// Register and also return every intermediate (model frame: centred and scaled inputs).
+    /// Register and also return every intermediate (model frame: the centred, scaled and thinned inputs;
+    /// indices in the trace count within the thinned clouds).
     pub fn register_traced(
         &self,
         reference: &[[f64; 3]],
@@ -266,8 +306,9 @@ impl Registrar {
         }
         let mut timings = Timings::default();
         let t = Instant::now();
-        let x = prepare(reference, Cloud::Reference, scale, cfg.voxel_size)?;
-        let y = prepare(source, Cloud::Source, scale, cfg.voxel_size)?;
+        let max_points = opts.max_points.unwrap_or(TRAINING_POINT_LIMIT);
+        let x = prepare(reference, Cloud::Reference, scale, cfg.voxel_size, max_points)?;
+        let y = prepare(source, Cloud::Source, scale, cfg.voxel_size, max_points)?;
         timings.prepare = t.elapsed().as_secs_f64();
         let (trace, lgr) = self.model.run(&x.points, &y.points, &params, &mut timings)?;
         let lgr = lgr?;
@@ -288,7 +329,7 @@ impl Registrar {
             .iter()
             .zip(&lgr.inliers)
             .map(|(f, &inl)| {
-                let (ri, si) = (ix[f.ref_idx], iy[f.src_idx]);
+                let (ri, si) = (x.input_index[ix[f.ref_idx]], y.input_index[iy[f.src_idx]]);
                 Correspondence {
                     ref_index: ri,
                     src_index: si,

@@ -197,12 +197,13 @@ impl PyRegistrar {
 #[pymethods]
 impl PyRegistrar {
     #[new]
-    #[pyo3(signature = (weights=None, *, voxel_size=None, threads=None, num_correspondences=None, sinkhorn_iterations=None, acceptance_radius=None))]
+    #[pyo3(signature = (weights=None, *, voxel_size=None, threads=None, max_points=None, num_correspondences=None, sinkhorn_iterations=None, acceptance_radius=None))]
     fn new(
         py: Python<'_>,
         weights: Option<&Bound<'_, PyAny>>,
         voxel_size: Option<f64>,
         threads: Option<usize>,
+        max_points: Option<usize>,
         num_correspondences: Option<usize>,
         sinkhorn_iterations: Option<usize>,
         acceptance_radius: Option<f64>,
@@ -259,6 +260,7 @@ impl PyRegistrar {
         })?;
         let mut opts = RegisterOptions::default();
         opts.voxel_size = voxel_size;
+        opts.max_points = max_points;
         opts.num_correspondences = num_correspondences;
         opts.sinkhorn_iterations = sinkhorn_iterations;
         opts.acceptance_radius = acceptance_radius;

@@ -94,6 +94,8 @@ class Registrar:
             3DMatch-like indoor scans). Every length parameter scales with it (object scans ~0.00125,
             outdoor LiDAR ~0.3); the transform is returned in your units.
         threads: worker threads (default: all cores). Results do not depend on it.
+        max_points: thin each cloud to at most this many points, as the training data were (``0``: use
+            every point; ``None``: 6000, the training cap of the embedded model).
         num_correspondences, sinkhorn_iterations, acceptance_radius: override the model's values
             (``acceptance_radius`` in your units).
 
@@ -109,6 +111,7 @@ class Registrar:
         *,
         voxel_size: Optional[float] = None,
         threads: Optional[int] = None,
+        max_points: Optional[int] = None,
         num_correspondences: Optional[int] = None,
         sinkhorn_iterations: Optional[int] = None,
         acceptance_radius: Optional[float] = None,
@@ -121,6 +124,7 @@ class Registrar:
             weights,
             voxel_size=voxel_size,
             threads=threads,
+            max_points=max_points,
             num_correspondences=num_correspondences,
             sinkhorn_iterations=sinkhorn_iterations,
             acceptance_radius=acceptance_radius,
