@@ -103,8 +103,12 @@ fn parity_with_reference_golden_vectors() {
     let x = pts(&golden["ref.points"]);
     let y = pts(&golden["src.points"]);
     let (result, trace) = reg
-        // The reference's `register` sees its inputs as they are: compare the model, not the thinning.
-        .register_traced(&x, &y, &RegisterOptions::default().with_max_points(0))
+        // The reference's `register` is the model alone: no input thinning, no ICP refinement.
+        .register_traced(
+            &x,
+            &y,
+            &RegisterOptions::default().with_max_points(0).with_refine_iterations(0),
+        )
         .expect("registration runs");
     let cfg = reg.config().clone();
     let mut ck = Checker {

@@ -57,6 +57,10 @@ pub struct ModelArgs {
     /// 6000, the training cap of biequi-small).
     #[arg(long, value_name = "N")]
     pub max_points: Option<usize>,
+    /// Iterations of the final ICP refinement (0: the model's local-to-global transform as it is;
+    /// default: 30).
+    #[arg(long, value_name = "N")]
+    pub refine_iterations: Option<usize>,
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,

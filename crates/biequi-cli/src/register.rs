@@ -67,6 +67,9 @@ pub fn options(m: &ModelArgs) -> RegisterOptions {
     if let Some(n) = m.max_points {
         o = o.with_max_points(n);
     }
+    if let Some(n) = m.refine_iterations {
+        o = o.with_refine_iterations(n);
+    }
     o
 }
 
@@ -74,7 +77,7 @@ pub fn timings_json(t: &Timings) -> serde_json::Value {
     serde_json::json!({
         "prepare": t.prepare, "subsample": t.subsample, "knn": t.knn, "backbone": t.backbone,
         "geo_embedding": t.geo_embedding, "transformer": t.transformer, "coarse_matching": t.coarse_matching,
-        "patches": t.patches, "fine_matching": t.fine_matching, "lgr": t.lgr, "total": t.total,
+        "patches": t.patches, "fine_matching": t.fine_matching, "lgr": t.lgr, "refine": t.refine, "total": t.total,
     })
 }
 
@@ -155,12 +158,13 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
         );
         let tm = &r.timings;
         println!(
-            "time          {:.3} s (backbone {:.3}, transformer {:.3}, matching {:.3}, LGR {:.3}); reading {:.3} s, model load {:.3} s",
+            "time          {:.3} s (backbone {:.3}, transformer {:.3}, matching {:.3}, LGR {:.3}, ICP {:.3}); reading {:.3} s, model load {:.3} s",
             tm.total,
             tm.backbone,
             tm.transformer,
             tm.coarse_matching + tm.patches + tm.fine_matching,
             tm.lgr,
+            tm.refine,
             read_s,
             load_s
         );

@@ -1,7 +1,7 @@
 //! The `biequi` binary end to end: exit codes, messages, --json shape, files written, a real
 //! registration with the tiny golden model (tests/golden), and `eval` on a small 3DMatch layout.
-//! Runs compared with the reference's golden transform pass `--max-points 0`: the reference takes its input
-//! as given, the CLI thins by default.
+//! Runs compared with the reference's golden transform pass `--max-points 0 --refine-iterations 0`: the
+//! reference is the model alone, the CLI thins its inputs and refines by ICP by default.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -176,6 +176,8 @@ fn register_json_shape_and_files_match_the_golden_transform() {
         s(&w),
         "--max-points",
         "0",
+        "--refine-iterations",
+        "0",
         "--json",
         "--threads",
         "2",
@@ -240,7 +242,17 @@ fn register_human_output_and_other_formats() {
     let sn = d.path().join("src.npy");
     biequi_io::write_npy(&sn, &y).unwrap();
     let w = tiny();
-    let o = biequi(&["register", s(&rx), s(&sn), "--weights", s(&w), "--max-points", "0"]);
+    let o = biequi(&[
+        "register",
+        s(&rx),
+        s(&sn),
+        "--weights",
+        s(&w),
+        "--max-points",
+        "0",
+        "--refine-iterations",
+        "0",
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("dropped 1 point(s) with non-finite coordinates"),
@@ -335,6 +347,8 @@ fn eval_canonical_and_54_poses() {
         s(&w),
         "--max-points",
         "0",
+        "--refine-iterations",
+        "0",
         "--json",
         "--csv",
         s(&csv),
@@ -351,6 +365,8 @@ fn eval_canonical_and_54_poses() {
         "--weights",
         s(&w),
         "--max-points",
+        "0",
+        "--refine-iterations",
         "0",
         "--poses",
         "54",
@@ -399,6 +415,8 @@ fn eval_pair_list() {
         "--weights",
         s(&w),
         "--max-points",
+        "0",
+        "--refine-iterations",
         "0",
         "--json",
         "--csv",

@@ -35,6 +35,7 @@ pub mod layers;
 pub mod lgr;
 pub mod matching;
 pub mod model;
+pub mod refine;
 pub mod registrar;
 pub mod synthetic;
 pub mod tensor;
@@ -47,5 +48,7 @@ pub use geometry::{Point, Rigid};
 pub use model::{Model, Timings, Trace};
 /// Re-exported so callers can use [`Rigid`] without a version mismatch.
 pub use nalgebra;
-pub use registrar::{Correspondence, RegisterOptions, Registrar, Registration, TRAINING_POINT_LIMIT};
+pub use registrar::{
+    Correspondence, RegisterOptions, Registrar, Registration, REFINE_ITERATIONS, TRAINING_POINT_LIMIT,
+};
 pub use weights::{ModelWeights, SplitMix64};

@@ -76,6 +76,8 @@ pub struct Timings {
     pub fine_matching: f64,
     /// Local-to-global registration.
     pub lgr: f64,
+    /// ICP refinement (`RegisterOptions::refine_iterations`).
+    pub refine: f64,
     /// Wall time of the whole call.
     pub total: f64,
 }

@@ -4,8 +4,9 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::error::{Cloud, Degeneracy, Error, Result, WeightsError};
-use crate::geometry::{centroid, covariance_eigenvalues, thin, Point, Rigid};
+use crate::geometry::{centroid, covariance_eigenvalues, dist2, thin, Point, Rigid};
 use crate::model::{Model, RunParams, Timings, Trace};
+use crate::refine::icp;
 use crate::weights::ModelWeights;
 use crate::ModelConfig;
 
@@ -13,6 +14,9 @@ use crate::ModelConfig;
 /// after thinning at half the voxel size): the default of [`RegisterOptions::max_points`]. Denser inputs
 /// than the training data cost the model about half its inlier ratio (models/README.md).
 pub const TRAINING_POINT_LIMIT: usize = 6000;
+
+/// The default of [`RegisterOptions::refine_iterations`]: ICP from a correct LGR estimate settles in 5–20.
+pub const REFINE_ITERATIONS: usize = 30;
 
 /// Options of one registration. Every field defaults to `None`, meaning "use the model's value".
 ///
@@ -40,6 +44,10 @@ pub struct RegisterOptions {
     /// trainer's rule ([`geometry::thin`](crate::geometry::thin)), equivariant like every level. `None`
     /// (default): [`TRAINING_POINT_LIMIT`]. `Some(0)`: no thinning; the model sees every input point.
     pub max_points: Option<usize>,
+    /// Iterations of the final ICP refinement ([`refine::icp`](crate::refine::icp)) on the clouds the model
+    /// saw, pairs within the acceptance radius. `None` (default): [`REFINE_ITERATIONS`]. `Some(0)`: the
+    /// local-to-global transform as it is.
+    pub refine_iterations: Option<usize>,
     /// Worker threads. `None` (default): the current rayon pool (the global pool unless called inside
     /// `ThreadPool::install`). `Some(n)`: a pool of n threads for this call. Results do not depend on the
     /// thread count (bitwise identical; tested for 1 and 2 threads).
@@ -70,6 +78,12 @@ impl RegisterOptions {
     /// Set [`RegisterOptions::max_points`].
     pub fn with_max_points(mut self, n: usize) -> Self {
         self.max_points = Some(n);
+        self
+    }
+
+    /// Set [`RegisterOptions::refine_iterations`].
+    pub fn with_refine_iterations(mut self, n: usize) -> Self {
+        self.refine_iterations = Some(n);
         self
     }
 
@@ -312,8 +326,20 @@ impl Registrar {
         timings.prepare = t.elapsed().as_secs_f64();
         let (trace, lgr) = self.model.run(&x.points, &y.points, &params, &mut timings)?;
         let lgr = lgr?;
+        let t = Instant::now();
+        let t_model = match opts.refine_iterations.unwrap_or(REFINE_ITERATIONS) {
+            0 => lgr.transform,
+            // Source: its dense level (a third of the points, the same accuracy); reference: every point.
+            n => {
+                let dense: Vec<Point> = trace.clouds[1].pyramid.indices[cfg.dense_level]
+                    .iter()
+                    .map(|&i| y.points[i])
+                    .collect();
+                icp(&x.points, &dense, &lgr.transform, acceptance, n)
+            }
+        };
+        timings.refine = t.elapsed().as_secs_f64();
         // Model frame → input frame: x = R y + (c_x − R c_y + t'/s).
-        let t_model = lgr.transform;
         let r = t_model.r;
         let cx = nalgebra::Vector3::from(x.centroid);
         let cy = nalgebra::Vector3::from(y.centroid);
@@ -327,8 +353,9 @@ impl Registrar {
         let correspondences: Vec<Correspondence> = trace
             .fine
             .iter()
-            .zip(&lgr.inliers)
-            .map(|(f, &inl)| {
+            .map(|f| {
+                let moved = t_model.apply(&y.points[iy[f.src_idx]]);
+                let inlier = dist2(&moved, &x.points[ix[f.ref_idx]]) < acceptance * acceptance;
                 let (ri, si) = (x.input_index[ix[f.ref_idx]], y.input_index[iy[f.src_idx]]);
                 Correspondence {
                     ref_index: ri,
@@ -336,11 +363,11 @@ impl Registrar {
                     ref_point: reference[ri],
                     src_point: source[si],
                     score: f.score,
-                    inlier: inl,
+                    inlier,
                 }
             })
             .collect();
-        let inlier_count = lgr.inliers.iter().filter(|&&b| b).count();
+        let inlier_count = correspondences.iter().filter(|c| c.inlier).count();
         let l = cfg.num_levels - 1;
         timings.total = t_all.elapsed().as_secs_f64();
         let reg = Registration {

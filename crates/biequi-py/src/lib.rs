@@ -197,13 +197,14 @@ impl PyRegistrar {
 #[pymethods]
 impl PyRegistrar {
     #[new]
-    #[pyo3(signature = (weights=None, *, voxel_size=None, threads=None, max_points=None, num_correspondences=None, sinkhorn_iterations=None, acceptance_radius=None))]
+    #[pyo3(signature = (weights=None, *, voxel_size=None, threads=None, max_points=None, refine_iterations=None, num_correspondences=None, sinkhorn_iterations=None, acceptance_radius=None))]
     fn new(
         py: Python<'_>,
         weights: Option<&Bound<'_, PyAny>>,
         voxel_size: Option<f64>,
         threads: Option<usize>,
         max_points: Option<usize>,
+        refine_iterations: Option<usize>,
         num_correspondences: Option<usize>,
         sinkhorn_iterations: Option<usize>,
         acceptance_radius: Option<f64>,
@@ -261,6 +262,7 @@ impl PyRegistrar {
         let mut opts = RegisterOptions::default();
         opts.voxel_size = voxel_size;
         opts.max_points = max_points;
+        opts.refine_iterations = refine_iterations;
         opts.num_correspondences = num_correspondences;
         opts.sinkhorn_iterations = sinkhorn_iterations;
         opts.acceptance_radius = acceptance_radius;
@@ -323,6 +325,7 @@ impl PyRegistrar {
             ("patches", tm.patches),
             ("fine_matching", tm.fine_matching),
             ("lgr", tm.lgr),
+            ("refine", tm.refine),
             ("total", tm.total),
         ] {
             timings.set_item(name, v)?;

@@ -43,4 +43,5 @@ def tiny_path() -> Path:
 def registrar(tiny_path):
     import biequi
 
-    return biequi.Registrar(tiny_path, threads=2)
+    # The model alone, as the golden vectors were made: no input thinning, no ICP refinement.
+    return biequi.Registrar(tiny_path, threads=2, max_points=0, refine_iterations=0)

@@ -105,7 +105,7 @@ def test_gil_is_released(registrar, golden):
 
 def _child(weights, x, y, q):
     try:
-        q.put(biequi.Registrar(weights, threads=2).register(x, y).transform)
+        q.put(biequi.Registrar(weights, threads=2, max_points=0, refine_iterations=0).register(x, y).transform)
     except BaseException as e:  # pragma: no cover - reported to the parent
         q.put(repr(e))
 
@@ -147,7 +147,8 @@ def test_safe_after_fork(registrar, golden):
 
 
 def test_one_shot_register(tiny_path, golden):
-    r = biequi.register(golden["ref.points"], golden["src.points"], weights=tiny_path, threads=1)
+    r = biequi.register(golden["ref.points"], golden["src.points"], weights=tiny_path, threads=1, max_points=0,
+                        refine_iterations=0)
     np.testing.assert_allclose(r.transform, golden["transform"], atol=1e-5)
 
 

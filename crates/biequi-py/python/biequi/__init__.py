@@ -96,6 +96,8 @@ class Registrar:
         threads: worker threads (default: all cores). Results do not depend on it.
         max_points: thin each cloud to at most this many points, as the training data were (``0``: use
             every point; ``None``: 6000, the training cap of the embedded model).
+        refine_iterations: iterations of the final ICP refinement (``0``: the model's transform as it is;
+            ``None``: 30).
         num_correspondences, sinkhorn_iterations, acceptance_radius: override the model's values
             (``acceptance_radius`` in your units).
 
@@ -112,6 +114,7 @@ class Registrar:
         voxel_size: Optional[float] = None,
         threads: Optional[int] = None,
         max_points: Optional[int] = None,
+        refine_iterations: Optional[int] = None,
         num_correspondences: Optional[int] = None,
         sinkhorn_iterations: Optional[int] = None,
         acceptance_radius: Optional[float] = None,
@@ -125,6 +128,7 @@ class Registrar:
             voxel_size=voxel_size,
             threads=threads,
             max_points=max_points,
+            refine_iterations=refine_iterations,
             num_correspondences=num_correspondences,
             sinkhorn_iterations=sinkhorn_iterations,
             acceptance_radius=acceptance_radius,

@@ -14,6 +14,7 @@ class Registrar:
         voxel_size: Optional[float] = None,
         threads: Optional[int] = None,
         max_points: Optional[int] = None,
+        refine_iterations: Optional[int] = None,
         num_correspondences: Optional[int] = None,
         sinkhorn_iterations: Optional[int] = None,
         acceptance_radius: Optional[float] = None,
