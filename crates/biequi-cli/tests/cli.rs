@@ -42,6 +42,11 @@ fn input_error(o: &Output, needles: &[&str]) {
     }
 }
 
+/// `biequi ARGS` as the golden vectors were made: the model alone, without input thinning or ICP.
+fn model_alone(args: &[&str]) -> Output {
+    biequi(&[args, &["--max-points", "0", "--refine-iterations", "0"]].concat())
+}
+
 /// The golden pair (`ref.points`, `src.points`) and the golden transform.
 fn golden() -> (Vec<[f64; 3]>, Vec<[f64; 3]>, [[f64; 4]; 4]) {
     let b = std::fs::read(root().join("tests/golden/golden.safetensors")).unwrap();
@@ -168,16 +173,12 @@ fn register_json_shape_and_files_match_the_golden_transform() {
     let gt = d.path().join("gt.txt");
     biequi_io::write_transform(&gt, &golden_t).unwrap();
     let w = tiny();
-    let o = biequi(&[
+    let o = model_alone(&[
         "register",
         s(&rp),
         s(&sp),
         "--weights",
         s(&w),
-        "--max-points",
-        "0",
-        "--refine-iterations",
-        "0",
         "--json",
         "--threads",
         "2",
@@ -242,17 +243,7 @@ fn register_human_output_and_other_formats() {
     let sn = d.path().join("src.npy");
     biequi_io::write_npy(&sn, &y).unwrap();
     let w = tiny();
-    let o = biequi(&[
-        "register",
-        s(&rx),
-        s(&sn),
-        "--weights",
-        s(&w),
-        "--max-points",
-        "0",
-        "--refine-iterations",
-        "0",
-    ]);
+    let o = model_alone(&["register", s(&rx), s(&sn), "--weights", s(&w)]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("dropped 1 point(s) with non-finite coordinates"),
@@ -340,34 +331,18 @@ fn eval_canonical_and_54_poses() {
     layout(d.path());
     let w = tiny();
     let csv = d.path().join("out.csv");
-    let o = biequi(&[
-        "eval",
-        s(d.path()),
-        "--weights",
-        s(&w),
-        "--max-points",
-        "0",
-        "--refine-iterations",
-        "0",
-        "--json",
-        "--csv",
-        s(&csv),
-    ]);
+    let o = model_alone(&["eval", s(d.path()), "--weights", s(&w), "--json", "--csv", s(&csv)]);
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j["overall"]["pairs"], 1, "the consecutive pair 0-1 must not count");
     assert_eq!(j["overall"]["rr"], 1.0);
     assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 2);
     // The model is bi-equivariant: every rotated pose must succeed too (random weights or not).
-    let o = biequi(&[
+    let o = model_alone(&[
         "eval",
         s(d.path()),
         "--weights",
         s(&w),
-        "--max-points",
-        "0",
-        "--refine-iterations",
-        "0",
         "--poses",
         "54",
         "--csv",
@@ -409,19 +384,7 @@ fn eval_pair_list() {
     .unwrap();
     let w = tiny();
     let csv = d.path().join("out.csv");
-    let o = biequi(&[
-        "eval",
-        s(&list),
-        "--weights",
-        s(&w),
-        "--max-points",
-        "0",
-        "--refine-iterations",
-        "0",
-        "--json",
-        "--csv",
-        s(&csv),
-    ]);
+    let o = model_alone(&["eval", s(&list), "--weights", s(&w), "--json", "--csv", s(&csv)]);
     assert!(o.status.success(), "{}", stderr(&o));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(j["overall"]["pairs"], 2);
