@@ -165,9 +165,10 @@ fn protocol(
 fn equivariance_tiny_generated_pair() {
     let reg = Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 3)).unwrap();
     let (x, y) = room_pair(12_000, 7);
-    // Every input point: with the default thinning this random model's winning hypothesis rests on 9
-    // correspondences, several on one reference point, an ill-conditioned fit whose rounding under a
-    // rotation moves it by radians. The thinning itself is covered by the small and real-pair runs below.
+    // Every input point. With the default thinning this random model's result on this pair is unstable: its
+    // LGR hypotheses all score about 9 inliers, and under one rotation (source, rotation 7) the identical
+    // correspondence list yields a transform 2.4 rad away (another winner). Thinning and ICP are covered by
+    // the small and real-pair runs below and by tests/thinning.rs.
     let opts = RegisterOptions::default().with_max_points(0);
     protocol(&reg, &opts, &x, &y, 50, "tiny/generated", Strict::Identical);
 }
