@@ -16,9 +16,14 @@ pub struct LgrResult {
     pub winner: Option<usize>,
 }
 
+/// Whether the correspondence (x, y) lies within `radius` under `t` (`‖t·y − x‖ < radius`): the one inlier
+/// test of LGR and of the final result.
+pub fn is_inlier(t: &Rigid, x: &Point, y: &Point, radius: f64) -> bool {
+    dist2(&t.apply(y), x) < radius * radius
+}
+
 fn inlier_mask(t: &Rigid, xs: &[Point], ys: &[Point], radius: f64) -> Vec<bool> {
-    let r2 = radius * radius;
-    xs.iter().zip(ys).map(|(x, y)| dist2(&t.apply(y), x) < r2).collect()
+    xs.iter().zip(ys).map(|(x, y)| is_inlier(t, x, y, radius)).collect()
 }
 
 /// Run §9 on pooled correspondences. `xr`, `ys`: dense positions of both clouds (model frame).
@@ -36,7 +41,6 @@ pub fn local_to_global(
     let xs: Vec<Point> = corr.iter().map(|c| xr[c.ref_idx]).collect();
     let yy: Vec<Point> = corr.iter().map(|c| ys[c.src_idx]).collect();
     let w: Vec<f64> = corr.iter().map(|c| c.score as f64).collect();
-    let r2 = acceptance_radius * acceptance_radius;
     // Correspondences are pooled in coarse-pair order: contiguous ranges per pair.
     let mut ranges = vec![(0usize, 0usize); num_pairs];
     let mut i = 0;
@@ -55,7 +59,11 @@ pub fn local_to_global(
             continue;
         }
         let t = kabsch(&yy[a..b], &xs[a..b], &w[a..b]);
-        let score = xs.iter().zip(&yy).filter(|(x, y)| dist2(&t.apply(y), x) < r2).count();
+        let score = xs
+            .iter()
+            .zip(&yy)
+            .filter(|(x, y)| is_inlier(&t, x, y, acceptance_radius))
+            .count();
         if best.as_ref().map_or(true, |(_, s, _)| score > *s) {
             best = Some((p, score, t));
         }

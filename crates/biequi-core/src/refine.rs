@@ -10,13 +10,12 @@ pub const CONVERGED: f64 = 1e-7;
 
 /// Refine `init` (`reference ≈ T · source`): each iteration pairs every moved source point with its nearest
 /// reference point, keeps the pairs closer than `radius`, and solves Kabsch on them. Stops after
-/// `iterations`, when the kept pairs repeat (the next solve would too), when a step moves every point of a
-/// unit ball by less than [`CONVERGED`] (a pose-invariant test), or when fewer than 3 pairs remain.
+/// `iterations`, when a step is below [`CONVERGED`] (`‖R_step − I‖_F + ‖t_step‖`, pose-invariant; kept pairs
+/// that repeat give a step of exactly 0), or when fewer than 3 pairs remain.
 pub fn icp(reference: &[Point], source: &[Point], init: &Rigid, radius: f64, iterations: usize) -> Rigid {
     let index = KnnIndex::new(reference);
     let r2 = radius * radius;
     let mut t = *init;
-    let mut previous: Vec<(usize, usize)> = Vec::new();
     for _ in 0..iterations {
         let moved: Vec<Point> = source.iter().map(|p| t.apply(p)).collect();
         let nn = knn_with(&index, &moved, 1);
@@ -24,7 +23,7 @@ pub fn icp(reference: &[Point], source: &[Point], init: &Rigid, radius: f64, ite
             .filter(|&i| nn.dist2[i] < r2)
             .map(|i| (i, nn.idx[i]))
             .collect();
-        if pairs.len() < 3 || pairs == previous {
+        if pairs.len() < 3 {
             break;
         }
         let src: Vec<Point> = pairs.iter().map(|&(i, _)| source[i]).collect();
@@ -37,7 +36,6 @@ pub fn icp(reference: &[Point], source: &[Point], init: &Rigid, radius: f64, ite
         if step < CONVERGED {
             break;
         }
-        previous = pairs;
     }
     t
 }

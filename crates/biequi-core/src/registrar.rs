@@ -4,7 +4,8 @@ use std::path::Path;
 use std::time::Instant;
 
 use crate::error::{Cloud, Degeneracy, Error, Result, WeightsError};
-use crate::geometry::{centroid, covariance_eigenvalues, dist2, thin, Point, Rigid};
+use crate::geometry::{centroid, covariance_eigenvalues, thin, Point, Rigid};
+use crate::lgr::is_inlier;
 use crate::model::{Model, RunParams, Timings, Trace};
 use crate::refine::icp;
 use crate::weights::ModelWeights;
@@ -329,7 +330,8 @@ impl Registrar {
         let t = Instant::now();
         let t_model = match opts.refine_iterations.unwrap_or(REFINE_ITERATIONS) {
             0 => lgr.transform,
-            // Source: its dense level (a third of the points, the same accuracy); reference: every point.
+            // Source: its dense level (a third of the points; on the example pair 0.87° against 0.89° with
+            // every source point); reference: every point the model saw.
             n => {
                 let dense: Vec<Point> = trace.clouds[1].pyramid.indices[cfg.dense_level]
                     .iter()
@@ -354,8 +356,7 @@ impl Registrar {
             .fine
             .iter()
             .map(|f| {
-                let moved = t_model.apply(&y.points[iy[f.src_idx]]);
-                let inlier = dist2(&moved, &x.points[ix[f.ref_idx]]) < acceptance * acceptance;
+                let inlier = is_inlier(&t_model, &x.points[ix[f.ref_idx]], &y.points[iy[f.src_idx]], acceptance);
                 let (ri, si) = (x.input_index[ix[f.ref_idx]], y.input_index[iy[f.src_idx]]);
                 Correspondence {
                     ref_index: ri,
