@@ -68,7 +68,8 @@ def mutual_topk(scores: torch.Tensor, k: int, threshold: float) -> torch.Tensor:
 
 def local_to_global(ref_pts: torch.Tensor, src_pts: torch.Tensor, weights: torch.Tensor,
                     groups: List[slice], config) -> torch.Tensor:
-    """Best per-patch hypothesis by inlier count over all correspondences, then weighted refinement."""
+    """Every per-patch hypothesis refined by weighted Kabsch on its inliers; the one with the most inliers
+    over all correspondences wins (ties: the earlier patch pair)."""
     if ref_pts.shape[0] < 3:
         raise geometry.GeometryError("fewer than 3 fine correspondences: registration failed")
     radius = config.acceptance_radius
@@ -76,19 +77,22 @@ def local_to_global(ref_pts: torch.Tensor, src_pts: torch.Tensor, weights: torch
     def inliers(t):
         return torch.linalg.vector_norm(geometry.apply(t, src_pts) - ref_pts, dim=1) < radius
 
+    def refine(t):
+        for _ in range(config.refinement_steps):
+            mask = inliers(t)
+            if int(mask.sum()) < 3:
+                break
+            t = geometry.kabsch(src_pts, ref_pts, weights * mask.double())
+        return t
+
     best, best_count = None, -1
     for g in groups:
         if g.stop - g.start < config.min_patch_correspondences:
             continue
-        t = geometry.kabsch(src_pts[g], ref_pts[g], weights[g])
+        t = refine(geometry.kabsch(src_pts[g], ref_pts[g], weights[g]))
         count = int(inliers(t).sum())
         if count > best_count:
             best, best_count = t, count
     if best is None:
-        best = geometry.kabsch(src_pts, ref_pts, weights)
-    for _ in range(config.refinement_steps):
-        mask = inliers(best)
-        if int(mask.sum()) < 3:
-            break
-        best = geometry.kabsch(src_pts, ref_pts, weights * mask.double())
+        best = refine(geometry.kabsch(src_pts, ref_pts, weights))
     return best

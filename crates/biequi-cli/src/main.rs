@@ -57,10 +57,14 @@ pub struct ModelArgs {
     /// 6000, the training cap of biequi-small).
     #[arg(long, value_name = "N")]
     pub max_points: Option<usize>,
-    /// Iterations of the final ICP refinement (0: the model's local-to-global transform as it is;
-    /// default: 30).
+    /// Iterations of the final ICP refinement (0: the model's local-to-global transform as it is, no
+    /// verification either; default: 30).
     #[arg(long, value_name = "N")]
     pub refine_iterations: Option<usize>,
+    /// How many of the best local-to-global hypotheses to verify by their overlap after a short ICP,
+    /// before the final ICP (0 or 1: the local-to-global winner; default: 5).
+    #[arg(long, value_name = "N")]
+    pub verify_hypotheses: Option<usize>,
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,

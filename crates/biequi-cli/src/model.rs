@@ -185,6 +185,9 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
                 "num_correspondences": cfg.num_correspondences,
                 "sinkhorn_iterations": cfg.sinkhorn_iterations,
                 "acceptance_radius": cfg.acceptance_radius,
+                "max_points": biequi_core::TRAINING_POINT_LIMIT,
+                "verify_hypotheses": biequi_core::VERIFY_HYPOTHESES,
+                "refine_iterations": biequi_core::REFINE_ITERATIONS,
                 "threads": threads,
             },
             "eval": { "benchmark": "3DMatch", "poses": 1, "rmse_threshold": e.rmse, "inlier_radius": e.inlier_radius },
@@ -210,6 +213,18 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
     println!(
         "acceptance_radius = {:<11} # m: inlier radius of local-to-global registration",
         cfg.acceptance_radius
+    );
+    println!(
+        "max_points = {:<18} # thin each cloud to at most this many points (--max-points; 0: every point)",
+        biequi_core::TRAINING_POINT_LIMIT
+    );
+    println!(
+        "verify_hypotheses = {:<11} # best hypotheses verified by overlap before ICP (--verify-hypotheses)",
+        biequi_core::VERIFY_HYPOTHESES
+    );
+    println!(
+        "refine_iterations = {:<11} # final ICP iterations (--refine-iterations; 0: no ICP, no verification)",
+        biequi_core::REFINE_ITERATIONS
     );
     println!(
         "threads = {:<21} # all cores (--threads); results do not depend on it",

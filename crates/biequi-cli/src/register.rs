@@ -70,6 +70,9 @@ pub fn options(m: &ModelArgs) -> RegisterOptions {
     if let Some(n) = m.refine_iterations {
         o = o.with_refine_iterations(n);
     }
+    if let Some(n) = m.verify_hypotheses {
+        o = o.with_verify_hypotheses(n);
+    }
     o
 }
 

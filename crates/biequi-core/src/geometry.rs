@@ -365,6 +365,11 @@ impl<'a> KnnIndex<'a> {
         Self { support, grid }
     }
 
+    /// The indexed points.
+    pub fn support(&self) -> &'a [Point] {
+        self.support
+    }
+
     /// The `k` nearest supports of `q`, sorted by (squared distance, index), into `out` as (d², index).
     pub fn query(&self, q: &Point, k: usize, out: &mut Vec<(f64, usize)>) {
         out.clear();
@@ -422,6 +427,42 @@ impl<'a> KnnIndex<'a> {
             e.0 = dist2(q, &self.support[e.1]);
         }
     }
+}
+
+impl KnnIndex<'_> {
+    /// The nearest support of `q` as (d², index) if it lies closer than `radius`: exactly
+    /// [`KnnIndex::query`]'s first neighbour when that one is within `radius`, None otherwise. The search
+    /// stops at `radius`, so a query far from every support costs a few cells instead of a scan.
+    pub fn nearest_within(&self, q: &Point, radius: f64, buf: &mut Vec<(f64, usize)>) -> Option<(f64, usize)> {
+        let Some(grid) = &self.grid else {
+            self.query(q, 1, buf);
+            return buf.first().copied().filter(|e| e.0 < radius * radius);
+        };
+        buf.clear();
+        let c = grid.cell(q);
+        let mut r = 0i64;
+        loop {
+            let covered = grid.ring(q, c, r, buf);
+            // Every support not gathered yet is farther than `reach`, with a strictly larger tie key.
+            let reach = r as f64 * grid.h * (1.0 - 1e-7);
+            if covered || reach >= radius || buf.iter().any(|e| e.0 <= reach * reach) {
+                break;
+            }
+            r += 1;
+        }
+        buf.iter()
+            .copied()
+            .filter(|e| e.0 < radius * radius)
+            .min_by(|a, b| tie_key(a.0).total_cmp(&tie_key(b.0)).then(a.1.cmp(&b.1)))
+    }
+}
+
+/// [`KnnIndex::nearest_within`] for all queries (parallel; results do not depend on threads).
+pub fn nearest_within(index: &KnnIndex<'_>, queries: &[Point], radius: f64) -> Vec<Option<(f64, usize)>> {
+    queries
+        .par_iter()
+        .map_init(Vec::new, |buf, q| index.nearest_within(q, radius, buf))
+        .collect()
 }
 
 fn sort_pairs(v: &mut [(f64, usize)]) {
@@ -707,6 +748,18 @@ mod tests {
         qs.extend([[5.0, 5.0, 5.0], [-0.3, 0.5, 0.0], [0.6, 0.6, 100.0], [1e6, 0.0, 0.0]]);
         for k in [1, 4, 16, 17, 60] {
             assert_eq!(knn(&qs, &flat, k), knn_naive(&qs, &flat, k), "flat k={k}");
+        }
+        // the radius-bounded nearest neighbour is the first neighbour when it is close enough
+        let lattice = cloud(2000, 5, true);
+        for (support, queries) in [(&flat, &qs), (&lattice, &cloud(300, 15, true))] {
+            let one = knn_naive(queries, support, 1);
+            let index = KnnIndex::new(support);
+            for radius in [0.005, 0.03, 0.2, 10.0] {
+                let expected: Vec<Option<(f64, usize)>> = (0..queries.len())
+                    .map(|i| Some((one.dist2[i], one.idx[i])).filter(|e| e.0 < radius * radius))
+                    .collect();
+                assert_eq!(nearest_within(&index, queries, radius), expected, "radius {radius}");
+            }
         }
         // fewer supports than k
         let s = cloud(5, 9, false);

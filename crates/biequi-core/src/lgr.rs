@@ -4,16 +4,21 @@ use crate::config::ModelConfig;
 use crate::error::{Error, Result};
 use crate::geometry::{dist2, kabsch, Point, Rigid};
 use crate::matching::FineMatch;
+use rayon::prelude::*;
 
 /// Outcome of LGR.
 #[derive(Debug, Clone)]
 pub struct LgrResult {
-    /// Final `T_ref_src` (model frame).
+    /// Final `T_ref_src` (model frame): the best of `candidates`.
     pub transform: Rigid,
     /// Inlier mask of the pooled correspondences under the final transform.
     pub inliers: Vec<bool>,
     /// Index of the winning coarse pair (None when the all-correspondence fallback was used).
     pub winner: Option<usize>,
+    /// Every refined hypothesis, best first (inlier count descending, ties: the earlier coarse pair); the
+    /// first is `transform`. The engine's verification stage ([`crate::refine::verify`]) chooses among the
+    /// leading ones.
+    pub candidates: Vec<Rigid>,
 }
 
 /// Whether the correspondence (x, y) lies within `radius` under `t` (`‖t·y − x‖ < radius`): the one inlier
@@ -53,37 +58,46 @@ pub fn local_to_global(
         ranges[p] = (i, j);
         i = j;
     }
-    let mut best: Option<(usize, usize, Rigid)> = None;
-    for (p, &(a, b)) in ranges.iter().enumerate() {
-        if b - a < cfg.min_patch_correspondences.max(1) {
-            continue;
-        }
-        let t = kabsch(&yy[a..b], &xs[a..b], &w[a..b]);
-        let score = xs
-            .iter()
+    let count = |t: &Rigid| {
+        xs.iter()
             .zip(&yy)
-            .filter(|(x, y)| is_inlier(&t, x, y, acceptance_radius))
-            .count();
-        if best.as_ref().map_or(true, |(_, s, _)| score > *s) {
-            best = Some((p, score, t));
-        }
-    }
-    let (winner, mut t) = match best {
-        Some((p, _, t)) => (Some(p), t),
-        None => (None, kabsch(&yy, &xs, &w)),
+            .filter(|(x, y)| is_inlier(t, x, y, acceptance_radius))
+            .count()
     };
-    for _ in 0..cfg.refinement_steps {
-        let mask = inlier_mask(&t, &xs, &yy, acceptance_radius);
-        if mask.iter().filter(|&&m| m).count() < 3 {
-            continue;
+    let refine = |mut t: Rigid| {
+        for _ in 0..cfg.refinement_steps {
+            let mask = inlier_mask(&t, &xs, &yy, acceptance_radius);
+            if mask.iter().filter(|&&m| m).count() < 3 {
+                break;
+            }
+            let wm: Vec<f64> = w.iter().zip(&mask).map(|(w, &m)| if m { *w } else { 0.0 }).collect();
+            t = kabsch(&yy, &xs, &wm);
         }
-        let wm: Vec<f64> = w.iter().zip(&mask).map(|(w, &m)| if m { *w } else { 0.0 }).collect();
-        t = kabsch(&yy, &xs, &wm);
+        t
+    };
+    // Each hypothesis is refined before it is scored, so hypotheses compete at their best: on the
+    // validation splits a correct one wins more often than by raw counts (models/README.md).
+    let mut ranked: Vec<(Option<usize>, usize, Rigid)> = ranges
+        .par_iter()
+        .enumerate()
+        .filter(|(_, &(a, b))| b - a >= cfg.min_patch_correspondences.max(1))
+        .map(|(p, &(a, b))| {
+            let t = refine(kabsch(&yy[a..b], &xs[a..b], &w[a..b]));
+            (Some(p), count(&t), t)
+        })
+        .collect();
+    if ranked.is_empty() {
+        let t = refine(kabsch(&yy, &xs, &w));
+        ranked.push((None, count(&t), t));
     }
+    // Stable: ties keep coarse-pair order.
+    ranked.sort_by(|a, b| b.1.cmp(&a.1));
+    let (winner, _, t) = ranked[0];
     let inliers = inlier_mask(&t, &xs, &yy, acceptance_radius);
     Ok(LgrResult {
         transform: t,
         inliers,
         winner,
+        candidates: ranked.into_iter().map(|(_, _, t)| t).collect(),
     })
 }

@@ -50,5 +50,6 @@ pub use model::{Model, Timings, Trace};
 pub use nalgebra;
 pub use registrar::{
     Correspondence, RegisterOptions, Registrar, Registration, REFINE_ITERATIONS, TRAINING_POINT_LIMIT,
+    VERIFY_HYPOTHESES,
 };
 pub use weights::{ModelWeights, SplitMix64};

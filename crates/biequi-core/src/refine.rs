@@ -1,43 +1,145 @@
-//! The last stage: trimmed point-to-point ICP from the local-to-global transform, on the two clouds the
-//! model saw (model frame). Thinning the inputs to the training density costs fine-matching accuracy
-//! (models/README.md, "Input density"); ICP on the same clouds recovers it without changing which hypothesis
-//! won. Exact nearest neighbours and Kabsch commute with rigid motions, so the stage stays equivariant.
+//! The last stage, on the two clouds the model saw (model frame): verification of the leading
+//! local-to-global hypotheses, then trimmed point-to-plane ICP from the chosen one. Thinning the inputs to
+//! the training density costs fine-matching accuracy (models/README.md, "Input density"); ICP on the same
+//! clouds recovers it. Exact nearest neighbours, PCA normals, point counts and a step linearised about the
+//! pairs' own centroid all commute with rigid motions, so the stage stays equivariant.
 
-use crate::geometry::{kabsch, knn_with, KnnIndex, Point, Rigid};
+use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
+
+use crate::geometry::{knn_with, nearest_within, KnnIndex, Point, Rigid};
 
 /// Step size (model units) below which ICP stops.
 pub const CONVERGED: f64 = 1e-7;
 
+/// ICP iterations each verified hypothesis gets before its overlap is counted: enough to settle a correct
+/// hypothesis onto the surface, far fewer than the final refinement.
+pub const VERIFY_ICP_ITERATIONS: usize = 10;
+
+/// Neighbours of each reference point whose principal axes give its normal.
+pub const NORMAL_NEIGHBOURS: usize = 16;
+
+/// Weight of the point-to-point term beside the point-to-plane one: small, it only pins the motions a
+/// plane leaves free (sliding along a wall), which pure point-to-plane cannot solve for.
+pub const POINT_TO_POINT_WEIGHT: f64 = 0.1;
+
+/// The reference side of the refinement: its points, indexed for exact nearest-neighbour queries, and a
+/// normal per point (the least principal axis of its [`NORMAL_NEIGHBOURS`]; the sign does not matter).
+pub struct Surface<'a> {
+    index: KnnIndex<'a>,
+    normals: Vec<Vector3<f64>>,
+}
+
+impl<'a> Surface<'a> {
+    /// Index `points` and estimate their normals.
+    pub fn new(points: &'a [Point]) -> Self {
+        let index = KnnIndex::new(points);
+        let nn = knn_with(&index, points, NORMAL_NEIGHBOURS);
+        let normals = (0..points.len())
+            .map(|i| {
+                let nbrs = &nn.idx[i * nn.k..(i + 1) * nn.k];
+                let c = nbrs.iter().fold(Vector3::zeros(), |c, &j| c + Vector3::from(points[j])) / nn.k as f64;
+                let cov = nbrs.iter().fold(Matrix3::zeros(), |m, &j| {
+                    let d = Vector3::from(points[j]) - c;
+                    m + d * d.transpose()
+                });
+                let eig = cov.symmetric_eigen();
+                eig.eigenvectors.column(eig.eigenvalues.imin()).into_owned()
+            })
+            .collect();
+        Self { index, normals }
+    }
+
+    /// The indexed points.
+    pub fn points(&self) -> &'a [Point] {
+        self.index.support()
+    }
+}
+
 /// Refine `init` (`reference ≈ T · source`): each iteration pairs every moved source point with its nearest
-/// reference point, keeps the pairs closer than `radius`, and solves Kabsch on them. Stops after
-/// `iterations`, when a step is below [`CONVERGED`] (`‖R_step − I‖_F + ‖t_step‖`, pose-invariant; kept pairs
-/// that repeat give a step of exactly 0), or when fewer than 3 pairs remain.
-pub fn icp(reference: &[Point], source: &[Point], init: &Rigid, radius: f64, iterations: usize) -> Rigid {
-    let index = KnnIndex::new(reference);
-    let r2 = radius * radius;
+/// reference point, keeps the pairs closer than `radius`, and takes one Gauss-Newton step of point-to-plane
+/// distance plus [`POINT_TO_POINT_WEIGHT`] × point-to-point distance, linearised about the kept points'
+/// centroid. Stops after `iterations`, when a step is below [`CONVERGED`] (`‖R_step − I‖_F + ‖t_step‖`,
+/// pose-invariant), or when fewer than 3 pairs remain.
+pub fn icp(reference: &Surface<'_>, source: &[Point], init: &Rigid, radius: f64, iterations: usize) -> Rigid {
+    let q = reference.points();
     let mut t = *init;
     for _ in 0..iterations {
         let moved: Vec<Point> = source.iter().map(|p| t.apply(p)).collect();
-        let nn = knn_with(&index, &moved, 1);
-        let pairs: Vec<(usize, usize)> = (0..source.len())
-            .filter(|&i| nn.dist2[i] < r2)
-            .map(|i| (i, nn.idx[i]))
+        let pairs: Vec<(usize, usize)> = nearest_within(&reference.index, &moved, radius)
+            .into_iter()
+            .enumerate()
+            .filter_map(|(i, nn)| nn.map(|(_, j)| (i, j)))
             .collect();
+        let moved: Vec<Vector3<f64>> = moved.into_iter().map(Vector3::from).collect();
         if pairs.len() < 3 {
             break;
         }
-        let src: Vec<Point> = pairs.iter().map(|&(i, _)| source[i]).collect();
-        let dst: Vec<Point> = pairs.iter().map(|&(_, j)| reference[j]).collect();
-        let next = kabsch(&src, &dst, &vec![1.0; pairs.len()]);
-        // The step as a motion in the reference frame: next · t⁻¹ = (R_n R_tᵀ, t_n − R_n R_tᵀ t_t).
-        let dr = next.r * t.r.transpose();
-        let step = (dr - nalgebra::Matrix3::identity()).norm() + (next.t - dr * t.t).norm();
-        t = next;
-        if step < CONVERGED {
+        let c = pairs.iter().fold(Vector3::zeros(), |c, &(i, _)| c + moved[i]) / pairs.len() as f64;
+        // Unknowns x = (ω, τ): the moved point p becomes c + (I + [ω]×)(p − c) + τ.
+        let (mut a, mut b) = (Matrix6::zeros(), Vector6::zeros());
+        for &(i, j) in &pairs {
+            let p = moved[i] - c;
+            let e = Vector3::from(q[j]) - moved[i];
+            let n = reference.normals[j];
+            let pn = p.cross(&n);
+            let row = Vector6::new(pn.x, pn.y, pn.z, n.x, n.y, n.z);
+            a += row * row.transpose();
+            b += row * e.dot(&n);
+            // Point-to-point: J = [−[p]×, I], residual e.
+            let px = p.cross_matrix();
+            let mut j6 = nalgebra::Matrix3x6::zeros();
+            j6.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-px));
+            j6.fixed_view_mut::<3, 3>(0, 3).copy_from(&Matrix3::identity());
+            a += POINT_TO_POINT_WEIGHT * j6.transpose() * j6;
+            b += POINT_TO_POINT_WEIGHT * j6.transpose() * e;
+        }
+        let Some(x) = a.cholesky().map(|ch| ch.solve(&b)) else {
+            break;
+        };
+        let dr = *Rotation3::new(Vector3::new(x[0], x[1], x[2])).matrix();
+        let tau = Vector3::new(x[3], x[4], x[5]);
+        // The step y ↦ dr (y − c) + c + τ, composed after t.
+        let step = Rigid {
+            r: dr,
+            t: c - dr * c + tau,
+        };
+        t = step.compose(&t);
+        if (dr - Matrix3::identity()).norm() + step.t.norm() < CONVERGED {
             break;
         }
     }
     t
+}
+
+/// Number of source points, moved by `t`, closer than `radius` to a reference point.
+pub fn overlap(reference: &Surface<'_>, source: &[Point], t: &Rigid, radius: f64) -> usize {
+    let moved: Vec<Point> = source.iter().map(|p| t.apply(p)).collect();
+    nearest_within(&reference.index, &moved, radius)
+        .iter()
+        .filter(|nn| nn.is_some())
+        .count()
+}
+
+/// Choose among `candidates` (best first) by how much of the source each lays onto the reference surface:
+/// every candidate gets [`VERIFY_ICP_ITERATIONS`] of [`icp`] within `radius`, then the one with the largest
+/// [`overlap`] at `overlap_radius` wins (ties: the earlier candidate). Returns the winner after its ICP, or
+/// None without candidates. Correspondences rank the candidates; the clouds decide between the few best.
+pub fn verify(
+    reference: &Surface<'_>,
+    source: &[Point],
+    candidates: &[Rigid],
+    radius: f64,
+    overlap_radius: f64,
+) -> Option<Rigid> {
+    let mut best: Option<(usize, Rigid)> = None;
+    for c in candidates {
+        let t = icp(reference, source, c, radius, VERIFY_ICP_ITERATIONS);
+        let score = overlap(reference, source, &t, overlap_radius);
+        if best.as_ref().map_or(true, |(s, _)| score > *s) {
+            best = Some((score, t));
+        }
+    }
+    best.map(|(_, t)| t)
 }
 
 #[cfg(test)]
@@ -50,17 +152,23 @@ mod tests {
         c.acos()
     }
 
+    fn rotation(axis: [f64; 3], degrees: f64, t: [f64; 3]) -> Rigid {
+        let axis = nalgebra::Unit::new_normalize(nalgebra::Vector3::from(axis));
+        Rigid {
+            r: *nalgebra::Rotation3::from_axis_angle(&axis, degrees.to_radians()).matrix(),
+            t: nalgebra::Vector3::from(t),
+        }
+    }
+
     #[test]
     fn recovers_a_perturbed_transform_on_partial_overlap() {
         let (x, y) = room_pair(30_000, 2);
         // Both crops are in the room frame, so the true transform is the identity.
         let truth = Rigid::identity();
-        let axis = nalgebra::Unit::new_normalize(nalgebra::Vector3::new(0.3, -0.5, 0.8));
-        let start = Rigid {
-            r: *nalgebra::Rotation3::from_axis_angle(&axis, 4f64.to_radians()).matrix(),
-            t: nalgebra::Vector3::new(0.05, -0.03, 0.02),
-        };
-        let got = icp(&x, &y, &start, 0.1, 50);
+        let start = rotation([0.3, -0.5, 0.8], 4.0, [0.05, -0.03, 0.02]);
+        let index = Surface::new(&x);
+        // Point-to-plane settles within ten iterations (point-to-point needed about fifty here).
+        let got = icp(&index, &y, &start, 0.1, 10);
         assert!(
             rotation_error(&got, &truth) < 0.2f64.to_radians(),
             "{}",
@@ -68,7 +176,23 @@ mod tests {
         );
         assert!(got.t.norm() < 0.01, "{}", got.t.norm());
         // Already at the optimum: the first solve reproduces it.
-        let again = icp(&x, &y, &got, 0.1, 50);
+        let again = icp(&index, &y, &got, 0.1, 50);
         assert!(rotation_error(&again, &got) < 1e-9);
+    }
+
+    #[test]
+    fn verification_prefers_the_candidate_that_overlaps() {
+        let (x, y) = room_pair(30_000, 2);
+        let index = Surface::new(&x);
+        let wrong = rotation([0.0, 0.0, 1.0], 90.0, [0.4, 0.0, 0.0]);
+        let near = rotation([0.3, -0.5, 0.8], 4.0, [0.05, -0.03, 0.02]);
+        // Ranked first by the correspondences, the wrong candidate still loses to the one that overlaps.
+        let got = verify(&index, &y, &[wrong, near], 0.1, 0.025).unwrap();
+        assert!(rotation_error(&got, &Rigid::identity()) < 0.2f64.to_radians());
+        assert!(got.t.norm() < 0.01);
+        assert!(overlap(&index, &y, &got, 0.025) > 2 * overlap(&index, &y, &wrong, 0.025));
+        // The winner comes back after its short ICP; no candidates, no answer.
+        assert_eq!(got, icp(&index, &y, &near, 0.1, VERIFY_ICP_ITERATIONS));
+        assert!(verify(&index, &y, &[], 0.1, 0.025).is_none());
     }
 }

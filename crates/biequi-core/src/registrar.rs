@@ -7,7 +7,7 @@ use crate::error::{Cloud, Degeneracy, Error, Result, WeightsError};
 use crate::geometry::{centroid, covariance_eigenvalues, thin, Point, Rigid};
 use crate::lgr::is_inlier;
 use crate::model::{Model, RunParams, Timings, Trace};
-use crate::refine::icp;
+use crate::refine::{icp, verify, Surface};
 use crate::weights::ModelWeights;
 use crate::ModelConfig;
 
@@ -18,6 +18,10 @@ pub const TRAINING_POINT_LIMIT: usize = 6000;
 
 /// The default of [`RegisterOptions::refine_iterations`]: ICP from a correct LGR estimate settles in 5–20.
 pub const REFINE_ITERATIONS: usize = 30;
+
+/// The default of [`RegisterOptions::verify_hypotheses`]: more candidates let the overlap score pick
+/// alignments that the correspondences do not support (on the validation splits 20 did worse than 5).
+pub const VERIFY_HYPOTHESES: usize = 5;
 
 /// Options of one registration. Every field defaults to `None`, meaning "use the model's value".
 ///
@@ -47,8 +51,13 @@ pub struct RegisterOptions {
     pub max_points: Option<usize>,
     /// Iterations of the final ICP refinement ([`refine::icp`](crate::refine::icp)) on the clouds the model
     /// saw, pairs within the acceptance radius. `None` (default): [`REFINE_ITERATIONS`]. `Some(0)`: the
-    /// local-to-global transform as it is.
+    /// local-to-global transform as it is (no verification either).
     pub refine_iterations: Option<usize>,
+    /// How many of the best local-to-global hypotheses the refinement stage verifies
+    /// ([`refine::verify`](crate::refine::verify): a short ICP each, then the one that lays the most source
+    /// points within one voxel of the reference wins) before the final ICP. `None` (default):
+    /// [`VERIFY_HYPOTHESES`]. `Some(0)` or `Some(1)`: the local-to-global winner.
+    pub verify_hypotheses: Option<usize>,
     /// Worker threads. `None` (default): the current rayon pool (the global pool unless called inside
     /// `ThreadPool::install`). `Some(n)`: a pool of n threads for this call. Results do not depend on the
     /// thread count (bitwise identical; tested for 1 and 2 threads).
@@ -85,6 +94,12 @@ impl RegisterOptions {
     /// Set [`RegisterOptions::refine_iterations`].
     pub fn with_refine_iterations(mut self, n: usize) -> Self {
         self.refine_iterations = Some(n);
+        self
+    }
+
+    /// Set [`RegisterOptions::verify_hypotheses`].
+    pub fn with_verify_hypotheses(mut self, n: usize) -> Self {
+        self.verify_hypotheses = Some(n);
         self
     }
 
@@ -330,14 +345,23 @@ impl Registrar {
         let t = Instant::now();
         let t_model = match opts.refine_iterations.unwrap_or(REFINE_ITERATIONS) {
             0 => lgr.transform,
-            // Source: its dense level (a third of the points; on the example pair 0.87° against 0.89° with
-            // every source point); reference: every point the model saw.
+            // Source: its dense level (a third of the points); reference: every point the model saw.
             n => {
                 let dense: Vec<Point> = trace.clouds[1].pyramid.indices[cfg.dense_level]
                     .iter()
                     .map(|&i| y.points[i])
                     .collect();
-                icp(&x.points, &dense, &lgr.transform, acceptance, n)
+                let surface = Surface::new(&x.points);
+                let m = opts
+                    .verify_hypotheses
+                    .unwrap_or(VERIFY_HYPOTHESES)
+                    .min(lgr.candidates.len());
+                let start = match m {
+                    0 | 1 => lgr.transform,
+                    m => verify(&surface, &dense, &lgr.candidates[..m], acceptance, cfg.voxel_size)
+                        .unwrap_or(lgr.transform),
+                };
+                icp(&surface, &dense, &start, acceptance, n)
             }
         };
         timings.refine = t.elapsed().as_secs_f64();

@@ -197,7 +197,7 @@ impl PyRegistrar {
 #[pymethods]
 impl PyRegistrar {
     #[new]
-    #[pyo3(signature = (weights=None, *, voxel_size=None, threads=None, max_points=None, refine_iterations=None, num_correspondences=None, sinkhorn_iterations=None, acceptance_radius=None))]
+    #[pyo3(signature = (weights=None, *, voxel_size=None, threads=None, max_points=None, refine_iterations=None, verify_hypotheses=None, num_correspondences=None, sinkhorn_iterations=None, acceptance_radius=None))]
     fn new(
         py: Python<'_>,
         weights: Option<&Bound<'_, PyAny>>,
@@ -205,6 +205,7 @@ impl PyRegistrar {
         threads: Option<usize>,
         max_points: Option<usize>,
         refine_iterations: Option<usize>,
+        verify_hypotheses: Option<usize>,
         num_correspondences: Option<usize>,
         sinkhorn_iterations: Option<usize>,
         acceptance_radius: Option<f64>,
@@ -263,6 +264,7 @@ impl PyRegistrar {
         opts.voxel_size = voxel_size;
         opts.max_points = max_points;
         opts.refine_iterations = refine_iterations;
+        opts.verify_hypotheses = verify_hypotheses;
         opts.num_correspondences = num_correspondences;
         opts.sinkhorn_iterations = sinkhorn_iterations;
         opts.acceptance_radius = acceptance_radius;

@@ -96,8 +96,10 @@ class Registrar:
         threads: worker threads (default: all cores). Results do not depend on it.
         max_points: thin each cloud to at most this many points, as the training data were (``0``: use
             every point; ``None``: 6000, the training cap of the embedded model).
-        refine_iterations: iterations of the final ICP refinement (``0``: the model's transform as it is;
-            ``None``: 30).
+        refine_iterations: iterations of the final ICP refinement (``0``: the model's transform as it is,
+            no verification either; ``None``: 30).
+        verify_hypotheses: how many of the model's best hypotheses to verify by their overlap after a
+            short ICP, before the final ICP (``0`` or ``1``: the model's winner; ``None``: 5).
         num_correspondences, sinkhorn_iterations, acceptance_radius: override the model's values
             (``acceptance_radius`` in your units).
 
@@ -115,6 +117,7 @@ class Registrar:
         threads: Optional[int] = None,
         max_points: Optional[int] = None,
         refine_iterations: Optional[int] = None,
+        verify_hypotheses: Optional[int] = None,
         num_correspondences: Optional[int] = None,
         sinkhorn_iterations: Optional[int] = None,
         acceptance_radius: Optional[float] = None,
@@ -129,6 +132,7 @@ class Registrar:
             threads=threads,
             max_points=max_points,
             refine_iterations=refine_iterations,
+            verify_hypotheses=verify_hypotheses,
             num_correspondences=num_correspondences,
             sinkhorn_iterations=sinkhorn_iterations,
             acceptance_radius=acceptance_radius,

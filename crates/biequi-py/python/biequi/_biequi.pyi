@@ -15,6 +15,7 @@ class Registrar:
         threads: Optional[int] = None,
         max_points: Optional[int] = None,
         refine_iterations: Optional[int] = None,
+        verify_hypotheses: Optional[int] = None,
         num_correspondences: Optional[int] = None,
         sinkhorn_iterations: Optional[int] = None,
         acceptance_radius: Optional[float] = None,
