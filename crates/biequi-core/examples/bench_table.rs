@@ -110,7 +110,7 @@ fn row(name: &str, t: &[Timings]) {
     let f = |g: fn(&Timings) -> f64| median(t.iter().map(g).collect()) * 1e3;
     let best = t.iter().map(|t| t.total).fold(f64::INFINITY, f64::min) * 1e3;
     println!(
-        "| {name:28} | {:7.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:7.1} |",
+        "| {name:28} | {:7.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:6.1} | {:7.1} |",
         f(|t| t.prepare),
         f(|t| t.subsample),
         f(|t| t.knn),
@@ -121,6 +121,7 @@ fn row(name: &str, t: &[Timings]) {
         f(|t| t.patches),
         f(|t| t.fine_matching),
         f(|t| t.lgr),
+        f(|t| t.refine),
         f(|t| t.total)
     );
     println!("  (best total of the runs: {best:.1} ms)");
@@ -170,8 +171,8 @@ fn main() {
         println!("wrote model and {} pair(s) to {dir}", pairs.len());
     }
     println!("config {cfg_name}, {threads} thread(s), median of {reps} runs, milliseconds");
-    println!("| pair                         | prepare | subsam |    knn | backbn |    geo | transf | coarse | patch  |   fine |    lgr |   total |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| pair                         | prepare | subsam |    knn | backbn |    geo | transf | coarse | patch  |   fine |    lgr | refine |   total |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for ((name, x, y), (mode, opts)) in pairs.iter().flat_map(|p| modes.iter().map(move |m| (p, m))) {
         let name = format!("{name}{mode}");
         let mut ts = Vec::new();
