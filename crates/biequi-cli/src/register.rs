@@ -161,7 +161,7 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
         );
         let tm = &r.timings;
         println!(
-            "time          {:.3} s (backbone {:.3}, transformer {:.3}, matching {:.3}, LGR {:.3}, ICP {:.3}); reading {:.3} s, model load {:.3} s",
+            "time          {:.3} s (backbone {:.3}, transformer {:.3}, matching {:.3}, LGR {:.3}, verification + ICP {:.3}); reading {:.3} s, model load {:.3} s",
             tm.total,
             tm.backbone,
             tm.transformer,

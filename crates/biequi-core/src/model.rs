@@ -76,7 +76,7 @@ pub struct Timings {
     pub fine_matching: f64,
     /// Local-to-global registration.
     pub lgr: f64,
-    /// ICP refinement (`RegisterOptions::refine_iterations`).
+    /// Refinement stage: hypothesis verification and ICP (`RegisterOptions::verify_hypotheses`, `refine_iterations`).
     pub refine: f64,
     /// Wall time of the whole call.
     pub total: f64,
