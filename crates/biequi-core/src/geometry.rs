@@ -427,9 +427,7 @@ impl<'a> KnnIndex<'a> {
             e.0 = dist2(q, &self.support[e.1]);
         }
     }
-}
 
-impl KnnIndex<'_> {
     /// The nearest support of `q` as (d², index) if it lies closer than `radius`: exactly
     /// [`KnnIndex::query`]'s first neighbour when that one is within `radius`, None otherwise. The search
     /// stops at `radius`, so a query far from every support costs a few cells instead of a scan.

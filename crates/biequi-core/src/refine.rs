@@ -64,22 +64,17 @@ pub fn icp(reference: &Surface<'_>, source: &[Point], init: &Rigid, radius: f64,
     let q = reference.points();
     let mut t = *init;
     for _ in 0..iterations {
-        let moved: Vec<Point> = source.iter().map(|p| t.apply(p)).collect();
-        let pairs: Vec<(usize, usize)> = nearest_within(&reference.index, &moved, radius)
-            .into_iter()
-            .enumerate()
-            .filter_map(|(i, nn)| nn.map(|(_, j)| (i, j)))
-            .collect();
-        let moved: Vec<Vector3<f64>> = moved.into_iter().map(Vector3::from).collect();
+        let (moved, pairs) = pairs_within(reference, source, &t, radius);
         if pairs.len() < 3 {
             break;
         }
-        let c = pairs.iter().fold(Vector3::zeros(), |c, &(i, _)| c + moved[i]) / pairs.len() as f64;
+        let moved_at = |i: usize| Vector3::from(moved[i]);
+        let c = pairs.iter().fold(Vector3::zeros(), |c, &(i, _)| c + moved_at(i)) / pairs.len() as f64;
         // Unknowns x = (ω, τ): the moved point p becomes c + (I + [ω]×)(p − c) + τ.
         let (mut a, mut b) = (Matrix6::zeros(), Vector6::zeros());
         for &(i, j) in &pairs {
-            let p = moved[i] - c;
-            let e = Vector3::from(q[j]) - moved[i];
+            let p = moved_at(i) - c;
+            let e = Vector3::from(q[j]) - moved_at(i);
             let n = reference.normals[j];
             let pn = p.cross(&n);
             let row = Vector6::new(pn.x, pn.y, pn.z, n.x, n.y, n.z);
@@ -111,13 +106,26 @@ pub fn icp(reference: &Surface<'_>, source: &[Point], init: &Rigid, radius: f64,
     t
 }
 
+/// The source moved by `t`, and (source index, reference index) for every moved point whose nearest
+/// reference point lies closer than `radius`.
+fn pairs_within(
+    reference: &Surface<'_>,
+    source: &[Point],
+    t: &Rigid,
+    radius: f64,
+) -> (Vec<Point>, Vec<(usize, usize)>) {
+    let moved: Vec<Point> = source.iter().map(|p| t.apply(p)).collect();
+    let pairs = nearest_within(&reference.index, &moved, radius)
+        .into_iter()
+        .enumerate()
+        .filter_map(|(i, nn)| nn.map(|(_, j)| (i, j)))
+        .collect();
+    (moved, pairs)
+}
+
 /// Number of source points, moved by `t`, closer than `radius` to a reference point.
 pub fn overlap(reference: &Surface<'_>, source: &[Point], t: &Rigid, radius: f64) -> usize {
-    let moved: Vec<Point> = source.iter().map(|p| t.apply(p)).collect();
-    nearest_within(&reference.index, &moved, radius)
-        .iter()
-        .filter(|nn| nn.is_some())
-        .count()
+    pairs_within(reference, source, t, radius).1.len()
 }
 
 /// Choose among `candidates` (best first) by how much of the source each lays onto the reference surface:
