@@ -1,7 +1,8 @@
 //! The last stage, on the two clouds the model saw (model frame): verification of the leading
-//! local-to-global hypotheses, then trimmed point-to-plane ICP from the chosen one. Thinning the inputs to
-//! the training density costs fine-matching accuracy (models/README.md, "Input density"); ICP on the same
-//! clouds recovers it. Exact nearest neighbours, PCA normals, point counts and a step linearised about the
+//! local-to-global hypotheses by how well the model's features agree where each lays the source onto the
+//! reference, then trimmed point-to-plane ICP from the chosen one. Thinning the inputs to the training
+//! density costs fine-matching accuracy (models/README.md, "Input density"); ICP on the same clouds
+//! recovers it. Exact nearest neighbours, PCA normals, invariant features and a step linearised about the
 //! pairs' own centroid all commute with rigid motions, so the stage stays equivariant.
 
 use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
@@ -64,7 +65,7 @@ pub fn icp(reference: &Surface<'_>, source: &[Point], init: &Rigid, radius: f64,
     let q = reference.points();
     let mut t = *init;
     for _ in 0..iterations {
-        let (moved, pairs) = pairs_within(reference, source, &t, radius);
+        let (moved, pairs) = pairs_within(&reference.index, source, &t, radius);
         if pairs.len() < 3 {
             break;
         }
@@ -109,13 +110,13 @@ pub fn icp(reference: &Surface<'_>, source: &[Point], init: &Rigid, radius: f64,
 /// The source moved by `t`, and (source index, reference index) for every moved point whose nearest
 /// reference point lies closer than `radius`.
 fn pairs_within(
-    reference: &Surface<'_>,
+    reference: &KnnIndex<'_>,
     source: &[Point],
     t: &Rigid,
     radius: f64,
 ) -> (Vec<Point>, Vec<(usize, usize)>) {
     let moved: Vec<Point> = source.iter().map(|p| t.apply(p)).collect();
-    let pairs = nearest_within(&reference.index, &moved, radius)
+    let pairs = nearest_within(reference, &moved, radius)
         .into_iter()
         .enumerate()
         .filter_map(|(i, nn)| nn.map(|(_, j)| (i, j)))
@@ -123,31 +124,86 @@ fn pairs_within(
     (moved, pairs)
 }
 
-/// Number of source points, moved by `t`, closer than `radius` to a reference point.
-pub fn overlap(reference: &Surface<'_>, source: &[Point], t: &Rigid, radius: f64) -> usize {
-    pairs_within(reference, source, t, radius).1.len()
+/// The model's invariant dense-level features of both clouds (docs/MODEL.md §8, `f_p`), scaled to unit
+/// length, with the reference's dense positions indexed: what [`verify`] compares once a hypothesis has
+/// laid the source onto the reference.
+pub struct DenseFeatures<'a> {
+    reference: KnnIndex<'a>,
+    reference_features: Vec<f32>,
+    source_features: Vec<f32>,
+    dim: usize,
 }
 
-/// Choose among `candidates` (best first) by how much of the source each lays onto the reference surface:
-/// every candidate gets [`VERIFY_ICP_ITERATIONS`] of [`icp`] within `radius`, then the one with the largest
-/// [`overlap`] at `overlap_radius` wins (ties: the earlier candidate). Returns the winner after its ICP, or
-/// None without candidates. Correspondences rank the candidates; the clouds decide between the few best.
+impl<'a> DenseFeatures<'a> {
+    /// `reference`: the reference's dense positions; `reference_features`, `source_features`: row-major
+    /// `(points, dim)`, one row per dense point of each cloud in the order the source is later given.
+    pub fn new(reference: &'a [Point], reference_features: &[f32], source_features: &[f32], dim: usize) -> Self {
+        let unit = |f: &[f32]| -> Vec<f32> {
+            f.chunks_exact(dim.max(1))
+                .flat_map(|row| {
+                    let n = row.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+                    row.iter().map(move |v| v / n)
+                })
+                .collect()
+        };
+        Self {
+            reference: KnnIndex::new(reference),
+            reference_features: unit(reference_features),
+            source_features: unit(source_features),
+            dim,
+        }
+    }
+
+    /// Feature agreement of `t`: over every dense source point that `t` moves within `radius` of a dense
+    /// reference point, the sum of the cosine similarities of the two points' features. Overlap alone
+    /// rewards any surface laid on any other (a wall slid along a wall); agreement also asks that the
+    /// points it pairs look alike to the model.
+    pub fn agreement(&self, source: &[Point], t: &Rigid, radius: f64) -> f64 {
+        let d = self.dim;
+        pairs_within(&self.reference, source, t, radius)
+            .1
+            .iter()
+            .map(|&(i, j)| {
+                let (a, b) = (
+                    &self.source_features[i * d..(i + 1) * d],
+                    &self.reference_features[j * d..(j + 1) * d],
+                );
+                a.iter().zip(b).map(|(x, y)| (x * y) as f64).sum::<f64>()
+            })
+            .sum()
+    }
+}
+
+/// Relative margin within which two feature agreements count as a tie. The features are float32 and pass
+/// through many layers, so a rotated input perturbs an agreement by about 1e-6 of itself; without a margin
+/// two candidates that agree equally (an untrained model's nearly constant features) could swap with the pose.
+pub const AGREEMENT_TIE: f64 = 1e-4;
+
+/// Choose among `candidates` (best first): every candidate gets [`VERIFY_ICP_ITERATIONS`] of [`icp`] within
+/// `radius`, then the earliest candidate whose feature [`DenseFeatures::agreement`] at `pair_radius` comes
+/// within [`AGREEMENT_TIE`] of the largest wins. `source`: the source's dense points, the rows of
+/// `features`' source features. Returns the winner after its ICP, or None without candidates.
+/// Correspondences rank the candidates; the clouds and their features decide between the few best.
 pub fn verify(
     reference: &Surface<'_>,
     source: &[Point],
+    features: &DenseFeatures<'_>,
     candidates: &[Rigid],
     radius: f64,
-    overlap_radius: f64,
+    pair_radius: f64,
 ) -> Option<Rigid> {
-    let mut best: Option<(usize, Rigid)> = None;
-    for c in candidates {
-        let t = icp(reference, source, c, radius, VERIFY_ICP_ITERATIONS);
-        let score = overlap(reference, source, &t, overlap_radius);
-        if best.as_ref().map_or(true, |(s, _)| score > *s) {
-            best = Some((score, t));
-        }
-    }
-    best.map(|(_, t)| t)
+    let scored: Vec<(f64, Rigid)> = candidates
+        .iter()
+        .map(|c| {
+            let t = icp(reference, source, c, radius, VERIFY_ICP_ITERATIONS);
+            (features.agreement(source, &t, pair_radius), t)
+        })
+        .collect();
+    let best = scored.iter().map(|(s, _)| *s).fold(f64::NEG_INFINITY, f64::max);
+    scored
+        .into_iter()
+        .find(|(s, _)| *s >= best - AGREEMENT_TIE * best.abs())
+        .map(|(_, t)| t)
 }
 
 #[cfg(test)]
@@ -188,19 +244,44 @@ mod tests {
         assert!(rotation_error(&again, &got) < 1e-9);
     }
 
+    /// Features that tell points apart by where they lie in the room (both crops share its frame).
+    fn room_features(p: &[Point]) -> Vec<f32> {
+        p.iter()
+            .flat_map(|q| q.iter().flat_map(|&v| [(5.0 * v).sin() as f32, (5.0 * v).cos() as f32]))
+            .collect()
+    }
+
     #[test]
-    fn verification_prefers_the_candidate_that_overlaps() {
+    fn verification_prefers_the_candidate_whose_features_agree() {
         let (x, y) = room_pair(30_000, 2);
         let index = Surface::new(&x);
+        let features = DenseFeatures::new(&x, &room_features(&x), &room_features(&y), 6);
         let wrong = rotation([0.0, 0.0, 1.0], 90.0, [0.4, 0.0, 0.0]);
         let near = rotation([0.3, -0.5, 0.8], 4.0, [0.05, -0.03, 0.02]);
-        // Ranked first by the correspondences, the wrong candidate still loses to the one that overlaps.
-        let got = verify(&index, &y, &[wrong, near], 0.1, 0.025).unwrap();
+        // Ranked first by the correspondences, the wrong candidate still loses.
+        let got = verify(&index, &y, &features, &[wrong, near], 0.1, 0.025).unwrap();
         assert!(rotation_error(&got, &Rigid::identity()) < 0.2f64.to_radians());
         assert!(got.t.norm() < 0.01);
-        assert!(overlap(&index, &y, &got, 0.025) > 2 * overlap(&index, &y, &wrong, 0.025));
+        let agreement = |t: &Rigid| features.agreement(&y, t, 0.025);
+        assert!(
+            agreement(&got) > 2.0 * agreement(&wrong),
+            "{} {}",
+            agreement(&got),
+            agreement(&wrong)
+        );
         // The winner comes back after its short ICP; no candidates, no answer.
         assert_eq!(got, icp(&index, &y, &near, 0.1, VERIFY_ICP_ITERATIONS));
-        assert!(verify(&index, &y, &[], 0.1, 0.025).is_none());
+        assert!(verify(&index, &y, &features, &[], 0.1, 0.025).is_none());
+    }
+
+    #[test]
+    fn agreement_of_identical_features_counts_the_overlapping_points() {
+        let (x, y) = room_pair(30_000, 2);
+        let features = DenseFeatures::new(&x, &vec![2.0; x.len()], &vec![-3.0; y.len()], 1);
+        let t = Rigid::identity();
+        let count = pairs_within(&KnnIndex::new(&x), &y, &t, 0.025).1.len();
+        assert!(count > 1000, "{count}");
+        // Unit length makes every feature ±1: each overlapping point adds −1.
+        assert_eq!(features.agreement(&y, &t, 0.025), -(count as f64));
     }
 }

@@ -7,7 +7,7 @@ use crate::error::{Cloud, Degeneracy, Error, Result, WeightsError};
 use crate::geometry::{centroid, covariance_eigenvalues, thin, Point, Rigid};
 use crate::lgr::is_inlier;
 use crate::model::{Model, RunParams, Timings, Trace};
-use crate::refine::{icp, verify, Surface};
+use crate::refine::{icp, verify, DenseFeatures, Surface};
 use crate::weights::ModelWeights;
 use crate::ModelConfig;
 
@@ -19,9 +19,9 @@ pub const TRAINING_POINT_LIMIT: usize = 6000;
 /// The default of [`RegisterOptions::refine_iterations`]: ICP from a correct LGR estimate settles in 5–20.
 pub const REFINE_ITERATIONS: usize = 30;
 
-/// The default of [`RegisterOptions::verify_hypotheses`]: more candidates let the overlap score pick
-/// alignments that the correspondences do not support (on the validation splits 20 did worse than 5).
-pub const VERIFY_HYPOTHESES: usize = 5;
+/// The default of [`RegisterOptions::verify_hypotheses`]: on the validation splits feature agreement
+/// picked a correct hypothesis about equally often from the best 5, 8 or 10, and less often from 20.
+pub const VERIFY_HYPOTHESES: usize = 8;
 
 /// Options of one registration. Every field defaults to `None`, meaning "use the model's value".
 ///
@@ -54,8 +54,8 @@ pub struct RegisterOptions {
     /// local-to-global transform as it is (no verification either).
     pub refine_iterations: Option<usize>,
     /// How many of the best local-to-global hypotheses the refinement stage verifies
-    /// ([`refine::verify`](crate::refine::verify): a short ICP each, then the one that lays the most source
-    /// points within one voxel of the reference wins) before the final ICP. `None` (default):
+    /// ([`refine::verify`](crate::refine::verify): a short ICP each, then the one whose overlapping dense
+    /// points agree best in the model's features wins) before the final ICP. `None` (default):
     /// [`VERIFY_HYPOTHESES`]. `Some(0)` or `Some(1)`: the local-to-global winner.
     pub verify_hypotheses: Option<usize>,
     /// Worker threads. `None` (default): the current rayon pool (the global pool unless called inside
@@ -347,10 +347,9 @@ impl Registrar {
             0 => lgr.transform,
             // Source: its dense level (a third of the points); reference: every point the model saw.
             n => {
-                let dense: Vec<Point> = trace.clouds[1].pyramid.indices[cfg.dense_level]
-                    .iter()
-                    .map(|&i| y.points[i])
-                    .collect();
+                let dl = cfg.dense_level;
+                let [rt, st] = &trace.clouds;
+                let dense = &st.pyramid.points[dl];
                 let surface = Surface::new(&x.points);
                 let m = opts
                     .verify_hypotheses
@@ -358,10 +357,25 @@ impl Registrar {
                     .min(lgr.candidates.len());
                 let start = match m {
                     0 | 1 => lgr.transform,
-                    m => verify(&surface, &dense, &lgr.candidates[..m], acceptance, cfg.voxel_size)
-                        .unwrap_or(lgr.transform),
+                    m => {
+                        let features = DenseFeatures::new(
+                            &rt.pyramid.points[dl],
+                            &rt.fine_features,
+                            &st.fine_features,
+                            cfg.fine_dim(),
+                        );
+                        verify(
+                            &surface,
+                            dense,
+                            &features,
+                            &lgr.candidates[..m],
+                            acceptance,
+                            cfg.voxel_size,
+                        )
+                        .unwrap_or(lgr.transform)
+                    }
                 };
-                icp(&surface, &dense, &start, acceptance, n)
+                icp(&surface, dense, &start, acceptance, n)
             }
         };
         timings.refine = t.elapsed().as_secs_f64();

@@ -98,8 +98,9 @@ class Registrar:
             every point; ``None``: 6000, the training cap of the embedded model).
         refine_iterations: iterations of the final ICP refinement (``0``: the model's transform as it is,
             no verification either; ``None``: 30).
-        verify_hypotheses: how many of the model's best hypotheses to verify by their overlap after a
-            short ICP, before the final ICP (``0`` or ``1``: the model's winner; ``None``: 5).
+        verify_hypotheses: how many of the model's best hypotheses to verify, after a short ICP each, by
+            how well the model's features agree where they overlap, before the final ICP (``0`` or ``1``:
+            the model's winner; ``None``: 8).
         num_correspondences, sinkhorn_iterations, acceptance_radius: override the model's values
             (``acceptance_radius`` in your units).
 

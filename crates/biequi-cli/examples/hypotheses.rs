@@ -1,0 +1,151 @@
+//! Diagnostic behind the verification score (models/README.md, "Refinement stage"): for every scored pair
+//! (j − i > 1) of synthetic datasets in the 3DMatch layout, and for each of its K best local-to-global
+//! hypotheses, one TSV row: the hypothesis' LGR inlier count, its errors against the ground truth before
+//! and after the verification ICP, and what a score could use after that ICP — overlap of the dense source
+//! with the reference at one and two voxels (`ov1`, `ov2`), coarse-feature similarity of superpoints within
+//! four voxels (`csim`, `ccount`), fine-feature cosine agreement of dense points within a voxel (`fcos`,
+//! `fcount`; the engine's score). Run it on validation splits only.
+//!
+//!     cargo run --release -p biequi-cli --example hypotheses -- WEIGHTS K DATASET... > hypotheses.tsv
+use biequi_core::geometry::{centroid, nearest_within, thin, KnnIndex, Point, Rigid};
+use biequi_core::model::{RunParams, Timings};
+use biequi_core::refine::{icp, Surface, VERIFY_ICP_ITERATIONS};
+use biequi_core::registrar::TRAINING_POINT_LIMIT;
+use biequi_core::Registrar;
+use std::path::Path;
+
+fn prepare(p: &[Point], voxel: f64) -> (Vec<Point>, Point) {
+    let c = centroid(p);
+    let pts: Vec<Point> = p.iter().map(|q| [q[0] - c[0], q[1] - c[1], q[2] - c[2]]).collect();
+    let idx = thin(&pts, 0.5 * voxel, TRAINING_POINT_LIMIT);
+    let kept: Vec<Point> = idx.iter().map(|&i| pts[i]).collect();
+    let ck = centroid(&kept);
+    let out = kept
+        .iter()
+        .map(|q| [q[0] - ck[0], q[1] - ck[1], q[2] - ck[2]])
+        .collect();
+    (out, [c[0] + ck[0], c[1] + ck[1], c[2] + ck[2]])
+}
+
+fn errors(a: &Rigid, b: &Rigid) -> (f64, f64) {
+    let c = (((a.r.transpose() * b.r).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
+    (c.acos().to_degrees(), (a.t - b.t).norm())
+}
+
+/// Source points, moved by `t`, within `radius` of a reference point.
+fn overlap(reference: &KnnIndex<'_>, source: &[Point], t: &Rigid, radius: f64) -> usize {
+    let moved: Vec<Point> = source.iter().map(|p| t.apply(p)).collect();
+    nearest_within(reference, &moved, radius).iter().flatten().count()
+}
+
+fn dot(a: &[f32], b: &[f32]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (*x as f64) * (*y as f64)).sum()
+}
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let reg = Registrar::from_file(&args[1])?;
+    let k_max: usize = args[2].parse()?;
+    let model = reg.model();
+    let cfg = reg.config().clone();
+    let params = RunParams {
+        num_correspondences: cfg.num_correspondences,
+        sinkhorn_iterations: cfg.sinkhorn_iterations,
+        acceptance_radius: cfg.acceptance_radius,
+    };
+    println!(
+        "set\tbench\tscene\ti\tj\trank\tlgr\trre0\trte0\trre\trte\tov1\tov2\tndense\tcsim\tccount\tfcos\tfcount\tp2pl"
+    );
+    for dir in &args[3..] {
+        let dir = Path::new(dir);
+        let set = dir.file_name().unwrap().to_string_lossy().to_string();
+        for bench in ["3DMatch", "3DLoMatch"] {
+            let root = dir.join("benchmarks").join(bench);
+            let mut scenes: Vec<String> = std::fs::read_dir(&root)?
+                .filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect();
+            scenes.sort();
+            for s in &scenes {
+                let log = biequi_io::benchmark::read_gt_log(root.join(s).join("gt.log"))?;
+                for r in log.into_iter().filter(|r| r.j > r.i + 1) {
+                    let frag = dir.join("fragments").join(s);
+                    let xi = biequi_io::read_point_cloud(frag.join(format!("cloud_bin_{}.ply", r.i)))?;
+                    let yj = biequi_io::read_point_cloud(frag.join(format!("cloud_bin_{}.ply", r.j)))?;
+                    let (x, cx) = prepare(&xi, cfg.voxel_size);
+                    let (y, cy) = prepare(&yj, cfg.voxel_size);
+                    let gt = Rigid::from_array(&r.m);
+                    // x_m = R y_m + (R cy + t − cx)
+                    let gt_m = Rigid {
+                        r: gt.r,
+                        t: gt.r * nalgebra::Vector3::from(cy) + gt.t - nalgebra::Vector3::from(cx),
+                    };
+                    let mut timings = Timings::default();
+                    let (trace, lgr) = model.run(&x, &y, &params, &mut timings)?;
+                    let Ok(lgr) = lgr else { continue };
+                    let dl = cfg.dense_level;
+                    let sl = cfg.num_levels - 1;
+                    let pyr = |c: usize, l: usize| &trace.clouds[c].pyramid.points[l];
+                    let dense_y: Vec<Point> = pyr(1, dl).clone();
+                    let dense_x = pyr(0, dl);
+                    let sup_x = pyr(0, sl);
+                    let sup_y = pyr(1, sl);
+                    let surface = Surface::new(&x);
+                    let full_index = KnnIndex::new(&x);
+                    let dense_index = KnnIndex::new(dense_x);
+                    let sup_index = KnnIndex::new(sup_x);
+                    let d = cfg.d_model;
+                    let df = trace.clouds[0].fine_features.len() / dense_x.len();
+                    let fx = &trace.clouds[0].fine_features;
+                    let fy = &trace.clouds[1].fine_features;
+                    let cxf = &trace.clouds[0].coarse_features;
+                    let cyf = &trace.clouds[1].coarse_features;
+                    let xs: Vec<Point> = trace.fine.iter().map(|c| dense_x[c.ref_idx]).collect();
+                    let ys: Vec<Point> = trace.fine.iter().map(|c| dense_y[c.src_idx]).collect();
+                    for (rank, c) in lgr.candidates.iter().take(k_max).enumerate() {
+                        let lgr_count = xs
+                            .iter()
+                            .zip(&ys)
+                            .filter(|(a, b)| biequi_core::lgr::is_inlier(c, a, b, params.acceptance_radius))
+                            .count();
+                        let (rre0, rte0) = errors(c, &gt_m);
+                        let t = icp(&surface, &dense_y, c, params.acceptance_radius, VERIFY_ICP_ITERATIONS);
+                        let (rre, rte) = errors(&t, &gt_m);
+                        let ov1 = overlap(&full_index, &dense_y, &t, cfg.voxel_size);
+                        let ov2 = overlap(&full_index, &dense_y, &t, 2.0 * cfg.voxel_size);
+                        // Coarse: moved source superpoints near a reference superpoint.
+                        let moved_s: Vec<Point> = sup_y.iter().map(|p| t.apply(p)).collect();
+                        let nn_s = nearest_within(&sup_index, &moved_s, 4.0 * cfg.voxel_size);
+                        let (mut csim, mut ccount) = (0.0, 0);
+                        for (i, nn) in nn_s.iter().enumerate() {
+                            if let Some((_, j)) = nn {
+                                csim += dot(&cyf[i * d..(i + 1) * d], &cxf[j * d..(j + 1) * d]);
+                                ccount += 1;
+                            }
+                        }
+                        // Fine: moved dense source points near a dense reference point.
+                        let moved_d: Vec<Point> = dense_y.iter().map(|p| t.apply(p)).collect();
+                        let nn_d = nearest_within(&dense_index, &moved_d, cfg.voxel_size);
+                        let (mut fcos, mut fcount) = (0.0, 0);
+                        for (i, nn) in nn_d.iter().enumerate() {
+                            if let Some((_, j)) = nn {
+                                let a = &fy[i * df..(i + 1) * df];
+                                let b = &fx[j * df..(j + 1) * df];
+                                fcos += dot(a, b) / (dot(a, a).sqrt() * dot(b, b).sqrt()).max(1e-12);
+                                fcount += 1;
+                            }
+                        }
+                        println!(
+                            "{set}\t{bench}\t{s}\t{}\t{}\t{rank}\t{lgr_count}\t{rre0:.3}\t{rte0:.4}\t{rre:.3}\t{rte:.4}\t{ov1}\t{ov2}\t{}\t{csim:.4}\t{ccount}\t{fcos:.4}\t{fcount}",
+                            r.i,
+                            r.j,
+                            dense_y.len()
+                        );
+                    }
+                    eprintln!("{set} {bench} {s} {} {}", r.i, r.j);
+                }
+            }
+        }
+    }
+    Ok(())
+}
