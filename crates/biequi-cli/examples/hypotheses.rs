@@ -7,25 +7,12 @@
 //! `fcount`; the engine's score). Run it on validation splits only.
 //!
 //!     cargo run --release -p biequi-cli --example hypotheses -- WEIGHTS K DATASET... > hypotheses.tsv
-use biequi_core::geometry::{centroid, nearest_within, thin, KnnIndex, Point, Rigid};
+use biequi_core::geometry::{nearest_within, KnnIndex, Point, Rigid};
 use biequi_core::model::{RunParams, Timings};
 use biequi_core::refine::{icp, Surface, VERIFY_ICP_ITERATIONS};
-use biequi_core::registrar::TRAINING_POINT_LIMIT;
-use biequi_core::Registrar;
+use biequi_core::registrar::{prepare, TRAINING_POINT_LIMIT};
+use biequi_core::{Cloud, Registrar};
 use std::path::Path;
-
-fn prepare(p: &[Point], voxel: f64) -> (Vec<Point>, Point) {
-    let c = centroid(p);
-    let pts: Vec<Point> = p.iter().map(|q| [q[0] - c[0], q[1] - c[1], q[2] - c[2]]).collect();
-    let idx = thin(&pts, 0.5 * voxel, TRAINING_POINT_LIMIT);
-    let kept: Vec<Point> = idx.iter().map(|&i| pts[i]).collect();
-    let ck = centroid(&kept);
-    let out = kept
-        .iter()
-        .map(|q| [q[0] - ck[0], q[1] - ck[1], q[2] - ck[2]])
-        .collect();
-    (out, [c[0] + ck[0], c[1] + ck[1], c[2] + ck[2]])
-}
 
 fn errors(a: &Rigid, b: &Rigid) -> (f64, f64) {
     let c = (((a.r.transpose() * b.r).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
@@ -53,9 +40,7 @@ fn main() -> anyhow::Result<()> {
         sinkhorn_iterations: cfg.sinkhorn_iterations,
         acceptance_radius: cfg.acceptance_radius,
     };
-    println!(
-        "set\tbench\tscene\ti\tj\trank\tlgr\trre0\trte0\trre\trte\tov1\tov2\tndense\tcsim\tccount\tfcos\tfcount\tp2pl"
-    );
+    println!("set\tbench\tscene\ti\tj\trank\tlgr\trre0\trte0\trre\trte\tov1\tov2\tndense\tcsim\tccount\tfcos\tfcount");
     for dir in &args[3..] {
         let dir = Path::new(dir);
         let set = dir.file_name().unwrap().to_string_lossy().to_string();
@@ -72,8 +57,9 @@ fn main() -> anyhow::Result<()> {
                     let frag = dir.join("fragments").join(s);
                     let xi = biequi_io::read_point_cloud(frag.join(format!("cloud_bin_{}.ply", r.i)))?;
                     let yj = biequi_io::read_point_cloud(frag.join(format!("cloud_bin_{}.ply", r.j)))?;
-                    let (x, cx) = prepare(&xi, cfg.voxel_size);
-                    let (y, cy) = prepare(&yj, cfg.voxel_size);
+                    let xp = prepare(&xi, Cloud::Reference, 1.0, cfg.voxel_size, TRAINING_POINT_LIMIT)?;
+                    let yp = prepare(&yj, Cloud::Source, 1.0, cfg.voxel_size, TRAINING_POINT_LIMIT)?;
+                    let (x, cx, y, cy) = (xp.points, xp.centroid, yp.points, yp.centroid);
                     let gt = Rigid::from_array(&r.m);
                     // x_m = R y_m + (R cy + t − cx)
                     let gt_m = Rigid {

@@ -176,16 +176,21 @@ pub struct Registrar {
     model: Model,
 }
 
-/// A cloud after checks, centring, scaling and thinning.
-struct Prepared {
-    points: Vec<Point>,
+/// A cloud after checks, centring, scaling and thinning: the model frame that
+/// [`Registrar::register_traced`]'s trace positions are in.
+pub struct Prepared {
+    /// The points the model sees, in model units about their centroid.
+    pub points: Vec<Point>,
     /// Input index of each of `points`.
-    input_index: Vec<usize>,
+    pub input_index: Vec<usize>,
     /// Input coordinates of the model frame's origin.
-    centroid: Point,
+    pub centroid: Point,
 }
 
-fn prepare(p: &[Point], cloud: Cloud, scale: f64, voxel: f64, max_points: usize) -> Result<Prepared> {
+/// Bring one input cloud into the model frame, as [`Registrar::register`] does: reject empty, non-finite
+/// and degenerate clouds, centre, multiply by `scale` (model units per input unit), then thin at half of
+/// `voxel` (model units) to at most `max_points` (0: keep every point) and centre on what is kept.
+pub fn prepare(p: &[Point], cloud: Cloud, scale: f64, voxel: f64, max_points: usize) -> Result<Prepared> {
     if p.is_empty() {
         return Err(Error::EmptyCloud { cloud });
     }
