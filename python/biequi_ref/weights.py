@@ -71,6 +71,25 @@ def load_model(path, dtype: torch.dtype = torch.float32, device: str = "cpu") ->
     return model.to(dtype=dtype, device=device).eval()
 
 
+def average_snapshots(paths) -> BiEquiFormer:
+    """The element-wise mean of several weight files of one config (snapshots of one run, in step order).
+
+    Averaging snapshots of one trajectory (Polyak / SWA) smooths the step-to-step noise of batch-size-1 training;
+    any weights give a bi-equivariant model, so the mean does too. Files of different configs are an error.
+    """
+    paths = list(paths)
+    if not paths:
+        raise WeightsError("no weight files to average")
+    models = [load_model(p) for p in paths]
+    for p, m in zip(paths[1:], models[1:]):
+        if m.config != models[0].config:
+            raise WeightsError(f"{p}: its config differs from {paths[0]}'s; only snapshots of one run average")
+    states = [m.state_dict() for m in models]
+    mean = {k: torch.stack([s[k] for s in states]).mean(0) for k in states[0]}
+    models[0].load_state_dict(mean)
+    return models[0]
+
+
 def random_model(config: ModelConfig, seed: int = 0) -> BiEquiFormer:
     """A randomly initialised model; the seed fixes every weight."""
     gen_state = torch.random.get_rng_state()

@@ -8,7 +8,8 @@ from safetensors.torch import load_file, save_file
 
 from biequi_ref import config
 from biequi_ref.synthetic import overlapping_pair
-from biequi_ref.weights import WeightsError, load_model, random_model, save_model
+from biequi_ref import export
+from biequi_ref.weights import WeightsError, average_snapshots, load_model, random_model, read_metadata, save_model
 
 
 @pytest.fixture(scope="module")
@@ -96,3 +97,31 @@ def test_corrupt_file_is_an_error(saved, tmp_path):
         bad.write_bytes(blob)
         with pytest.raises(WeightsError):
             load_model(bad)
+
+
+def test_average_is_the_elementwise_mean_and_keeps_the_last_training_record(tmp_path):
+    paths = []
+    for seed, step in ((1, 4500), (2, 5000)):
+        path = tmp_path / f"step-{step}.safetensors"
+        save_model(random_model(config.tiny(), seed=seed), path, name="biequi-tiny",
+                   training=json.dumps({"epoch": 1, "step": step}))
+        paths.append(path)
+    a, b = (load_model(p).state_dict() for p in paths)
+    mean = average_snapshots(paths).state_dict()
+    for k in a:
+        assert torch.equal(mean[k], (a[k] + b[k]) / 2), k
+    out = tmp_path / "mean.safetensors"
+    export.main(["--average", *map(str, paths), "--out", str(out)])
+    meta = read_metadata(out)
+    assert meta["name"] == "biequi-tiny"
+    assert json.loads(meta["training"]) == {"epoch": 1, "step": 5000, "average_of": [4500, 5000]}
+    assert all(torch.equal(t, mean[k]) for k, t in load_model(out).state_dict().items())
+
+
+def test_average_refuses_files_of_different_configs(saved, tmp_path):
+    other = tmp_path / "small.safetensors"
+    save_model(random_model(config.small(), seed=0), other)
+    with pytest.raises(WeightsError, match="small.safetensors: its config differs"):
+        average_snapshots([saved[1], other])
+    with pytest.raises(WeightsError, match="no weight files"):
+        average_snapshots([])
