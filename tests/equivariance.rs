@@ -195,7 +195,7 @@ fn equivariance_small_generated_pair() {
 
 #[test]
 fn equivariance_real_3dmatch_pairs() {
-    let pairs = shared_3dmatch_pairs();
+    let pairs = shared_pairs("3dmatch");
     if pairs.is_empty() {
         eprintln!("SKIP equivariance on real pairs: ../shared/data/3dmatch not present");
         return;

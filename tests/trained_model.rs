@@ -1,19 +1,24 @@
-//! The shipped trained weights (models/*.safetensors) load cleanly (metadata, shapes, no unused tensors)
-//! and register the real 3DMatch pairs when ../shared/data exists. Accuracy is printed, not asserted.
+//! The shipped trained weights (models/*.safetensors) load cleanly (metadata, shapes, no unused tensors),
+//! register the real 3DMatch pairs when ../shared/data exists (accuracy printed: five pairs say little), and
+//! keep a floor of recall on the 23 real bunny pairs.
 
 mod common;
 
-use biequi::{Registrar, Rigid};
+use biequi::{RegisterOptions, Registrar, Rigid};
 
-#[test]
-fn shipped_model_loads_and_registers() {
+fn shipped_model() -> Option<Registrar> {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/biequi-small.safetensors");
     if !path.exists() {
         eprintln!("SKIP: {} not present", path.display());
-        return;
+        return None;
     }
-    let reg = Registrar::from_file(&path).expect("shipped weights load without errors or unused tensors");
-    for (name, x, y, gt) in common::shared_3dmatch_pairs() {
+    Some(Registrar::from_file(&path).expect("shipped weights load without errors or unused tensors"))
+}
+
+#[test]
+fn shipped_model_loads_and_registers() {
+    let Some(reg) = shipped_model() else { return };
+    for (name, x, y, gt) in common::shared_pairs("3dmatch") {
         match reg.register(&x, &y) {
             Ok(r) => {
                 let (dr, dt) = common::deviation(&r.rigid(), &Rigid::from_array(&gt));
@@ -29,4 +34,53 @@ fn shipped_model_loads_and_registers() {
             Err(e) => eprintln!("{name}: {e}"),
         }
     }
+}
+
+/// Bunny scans are metres at 1/20 of 3DMatch's lengths: the voxel size and the success threshold (RMSE of the
+/// source points under the estimate against the ground truth, 0.2 m at 3DMatch scale) scale alike, as in
+/// `biequi eval ../shared/data/bunny/pairs.tsv --voxel-size 0.00125`.
+const BUNNY_VOXEL: f64 = 0.00125;
+
+/// Of the 23 pairs the shipped file registers 20 and FPFH + RANSAC 22 (models/README.md); snapshots of the
+/// last 2,000 steps ranged over 17–20. The floor leaves room for a snapshot's noise and fails a broken model.
+const BUNNY_RECALL_FLOOR: usize = 16;
+
+#[test]
+fn shipped_model_registers_most_real_bunny_pairs() {
+    let Some(reg) = shipped_model() else { return };
+    let pairs = common::shared_pairs("bunny");
+    if pairs.is_empty() {
+        return;
+    }
+    let scale = BUNNY_VOXEL / reg.config().voxel_size;
+    let options = RegisterOptions::default().with_voxel_size(BUNNY_VOXEL);
+    let mut registered = 0;
+    for (name, x, y, gt) in &pairs {
+        let gt = Rigid::from_array(gt);
+        let rmse = match reg.register_with(x, y, &options) {
+            Ok(r) => {
+                let est = r.rigid();
+                let sq: f64 = y
+                    .iter()
+                    .map(|p| {
+                        let (a, b) = (est.apply(p), gt.apply(p));
+                        (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>()
+                    })
+                    .sum();
+                (sq / y.len() as f64).sqrt()
+            }
+            Err(e) => {
+                eprintln!("{name}: {e}");
+                f64::INFINITY
+            }
+        };
+        registered += usize::from(rmse < 0.2 * scale);
+        eprintln!("{name}: RMSE {:.4} m", rmse);
+    }
+    eprintln!("bunny: {registered} of {} registered", pairs.len());
+    assert!(
+        registered >= BUNNY_RECALL_FLOOR,
+        "{registered} of {} bunny pairs registered",
+        pairs.len()
+    );
 }

@@ -62,21 +62,35 @@ pub fn deviation(a: &Rigid, b: &Rigid) -> (f64, f64) {
     ((2.0 * (dr / 2.0).min(1.0).asin()), (a.t - b.t).norm())
 }
 
-/// The real 3DMatch pairs of ../shared/data (name, reference, source, ground-truth T_ref_src), if present.
-pub fn shared_3dmatch_pairs() -> Vec<(String, Vec<[f64; 3]>, Vec<[f64; 3]>, [[f64; 4]; 4])> {
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/3dmatch");
+/// The real pairs listed in `../shared/data/DATASET/pairs.tsv` (pair_id, reference, source, ground-truth
+/// T_ref_src), if present. Columns are found by their header names (`source`, `reference`,
+/// `T_ref_src_row_major`), paths are relative to the list.
+pub fn shared_pairs(dataset: &str) -> Vec<(String, Vec<[f64; 3]>, Vec<[f64; 3]>, [[f64; 4]; 4])> {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(dataset);
     let tsv = root.join("pairs.tsv");
     let Ok(text) = std::fs::read_to_string(&tsv) else {
         eprintln!("SKIP real data: {} not found", tsv.display());
         return Vec::new();
     };
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split('\t').collect();
+    let column = |name: &str| header.iter().position(|h| *h == name);
+    let (Some(src), Some(refc), Some(tc)) = (column("source"), column("reference"), column("T_ref_src_row_major"))
+    else {
+        panic!(
+            "{}: no source, reference and T_ref_src_row_major columns",
+            tsv.display()
+        );
+    };
     let mut out = Vec::new();
-    for line in text.lines().skip(1) {
+    for line in lines {
         let f: Vec<&str> = line.split('\t').collect();
-        if f.len() < 5 {
+        if f.len() <= src.max(refc).max(tc) {
             continue;
         }
-        let t: Vec<f64> = f[4].split_whitespace().filter_map(|x| x.parse().ok()).collect();
+        let t: Vec<f64> = f[tc].split_whitespace().filter_map(|x| x.parse().ok()).collect();
         if t.len() != 16 {
             continue;
         }
@@ -85,8 +99,8 @@ pub fn shared_3dmatch_pairs() -> Vec<(String, Vec<[f64; 3]>, Vec<[f64; 3]>, [[f6
             m[i / 4][i % 4] = t[i];
         }
         match (
-            biequi_io::read_point_cloud(root.join(f[3])),
-            biequi_io::read_point_cloud(root.join(f[2])),
+            biequi_io::read_point_cloud(root.join(f[refc])),
+            biequi_io::read_point_cloud(root.join(f[src])),
         ) {
             (Ok(r), Ok(s)) => out.push((f[0].to_string(), r, s, m)),
             (e1, e2) => eprintln!("SKIP pair {}: {:?} {:?}", f[0], e1.err(), e2.err()),
