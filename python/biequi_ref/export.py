@@ -31,9 +31,10 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.average:
         model = average_snapshots(args.average)
-        records = [json.loads(read_metadata(f).get("training") or "{}") for f in args.average]
+        metas = [read_metadata(f) for f in args.average]
+        records = [json.loads(m.get("training") or "{}") for m in metas]
         training = json.dumps({**records[-1], "average_of": [r.get("step") for r in records]})
-        save_model(model, args.out, name=args.name or read_metadata(args.average[-1]).get("name"), training=training)
+        save_model(model, args.out, name=args.name or metas[-1].get("name"), training=training)
     elif args.checkpoint:
         ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
         model = BiEquiFormer(ModelConfig.from_json(ckpt["config"]))
