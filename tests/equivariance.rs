@@ -168,10 +168,10 @@ fn equivariance_tiny_generated_pair() {
     // Every input point. With the default thinning this random model's result on this pair is unstable: its
     // LGR hypotheses all score about 9 inliers, and under one rotation (source, rotation 7) the identical
     // correspondence list yields a transform 2.4 rad away (another winner). For the same reason which of
-    // those tied hypotheses make the eight that verification compares depends on rounding in their
-    // ill-conditioned refinements (under source rotation 7 one enters the eight and wins), so this run
-    // refines the LGR winner without verification. Thinning and verification are covered by the small and
-    // real-pair runs below and by tests/thinning.rs.
+    // those tied hypotheses make the best that verification compares depends on rounding in their
+    // ill-conditioned refinements (with eight compared, under source rotation 7 one entered them and won),
+    // so this run refines the LGR winner without verification. Thinning and verification are covered by the
+    // small and real-pair runs below and by tests/thinning.rs.
     let opts = RegisterOptions::default().with_max_points(0).with_verify_hypotheses(1);
     protocol(&reg, &opts, &x, &y, 50, "tiny/generated", Strict::Identical);
 }

@@ -63,7 +63,7 @@ pub struct ModelArgs {
     pub refine_iterations: Option<usize>,
     /// How many of the best local-to-global hypotheses to verify, after a short ICP each, by how well the
     /// model's features agree where they overlap, before the final ICP (0 or 1: the local-to-global
-    /// winner; default: 8).
+    /// winner; default: 16).
     #[arg(long, value_name = "N")]
     pub verify_hypotheses: Option<usize>,
     /// Worker threads (default: all cores). Results do not depend on it.

@@ -19,9 +19,10 @@ pub const TRAINING_POINT_LIMIT: usize = 6000;
 /// The default of [`RegisterOptions::refine_iterations`]: ICP from a correct LGR estimate settles in 5–20.
 pub const REFINE_ITERATIONS: usize = 30;
 
-/// The default of [`RegisterOptions::verify_hypotheses`]: on the validation splits feature agreement
-/// picked a correct hypothesis about equally often from the best 5, 8 or 10, and less often from 20.
-pub const VERIFY_HYPOTHESES: usize = 8;
+/// The default of [`RegisterOptions::verify_hypotheses`]. With the shipped weights, on the larger validation
+/// splits, feature agreement registered three pairs more from the best 16 than from the best 8 (all in
+/// low overlap, where the correct hypothesis often ranks low), and no more from 32 (models/README.md).
+pub const VERIFY_HYPOTHESES: usize = 16;
 
 /// Options of one registration. Every field defaults to `None`, meaning "use the model's value".
 ///
