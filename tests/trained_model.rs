@@ -1,6 +1,6 @@
 //! The shipped trained weights (models/*.safetensors) load cleanly (metadata, shapes, no unused tensors),
 //! register the real 3DMatch pairs when ../shared/data exists (accuracy printed: five pairs say little), and
-//! keep a floor of recall on the 23 real bunny pairs.
+//! keep a floor of recall on the 23 real bunny pairs, and give the same answer in other units.
 
 mod common;
 
@@ -84,4 +84,23 @@ fn shipped_model_registers_most_real_bunny_pairs() {
         "{registered} of {} bunny pairs registered",
         pairs.len()
     );
+}
+
+/// Both clouds and the voxel size scaled by 1/20 change nothing but the units, with the default
+/// verification of the best hypotheses (a random model's near-tied hypotheses cannot show this:
+/// tests/bad_input.rs).
+#[test]
+fn shipped_model_is_exact_under_voxel_scaling() {
+    let Some(reg) = shipped_model() else { return };
+    let (x, y) = common::room_pair(20_000, 6);
+    let base = reg.register(&x, &y).unwrap();
+    let s = 0.05;
+    let small = |p: &[[f64; 3]]| -> Vec<[f64; 3]> { p.iter().map(|q| [q[0] * s, q[1] * s, q[2] * s]).collect() };
+    let opts = RegisterOptions::default().with_voxel_size(reg.config().voxel_size * s);
+    let g = reg.register_with(&small(&x), &small(&y), &opts).unwrap();
+    assert_eq!(g.correspondences.len(), base.correspondences.len());
+    let (a, b) = (g.rigid(), base.rigid());
+    let (dr, dt) = ((a.r - b.r).norm(), (a.t - b.t * s).norm() / s);
+    eprintln!("1/20 scale: rotation {dr:.3e}, translation {dt:.3e} (metres at full scale)");
+    assert!(dr < 1e-6 && dt < 1e-6, "{dr} {dt}");
 }
