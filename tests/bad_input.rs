@@ -174,12 +174,8 @@ fn voxel_scaling_is_exact() {
     // default path with trained features.
     let r = registrar();
     let (x, y) = common::room_pair(8000, 6);
-    let unverified = RegisterOptions::default().with_verify_hypotheses(1);
-    let base = r.register_with(&x, &y, &unverified).unwrap();
     let s = 0.05;
-    let small = |p: &[[f64; 3]]| -> Vec<[f64; 3]> { p.iter().map(|q| [q[0] * s, q[1] * s, q[2] * s]).collect() };
-    let opts = unverified.with_voxel_size(0.025 * s);
-    let g = r.register_with(&small(&x), &small(&y), &opts).unwrap();
+    let (base, g) = common::register_at_scale(&r, &RegisterOptions::default().with_verify_hypotheses(1), &x, &y, s);
     assert_eq!(g.correspondences.len(), base.correspondences.len());
     let (a, b) = (g.rigid(), base.rigid());
     assert!((a.r - b.r).norm() < 1e-6 && (a.t - b.t * s).norm() < 1e-6 * s.max(1e-3));

@@ -93,11 +93,8 @@ fn shipped_model_registers_most_real_bunny_pairs() {
 fn shipped_model_is_exact_under_voxel_scaling() {
     let Some(reg) = shipped_model() else { return };
     let (x, y) = common::room_pair(20_000, 6);
-    let base = reg.register(&x, &y).unwrap();
     let s = 0.05;
-    let small = |p: &[[f64; 3]]| -> Vec<[f64; 3]> { p.iter().map(|q| [q[0] * s, q[1] * s, q[2] * s]).collect() };
-    let opts = RegisterOptions::default().with_voxel_size(reg.config().voxel_size * s);
-    let g = reg.register_with(&small(&x), &small(&y), &opts).unwrap();
+    let (base, g) = common::register_at_scale(&reg, &RegisterOptions::default(), &x, &y, s);
     assert_eq!(g.correspondences.len(), base.correspondences.len());
     let (a, b) = (g.rigid(), base.rigid());
     let (dr, dt) = ((a.r - b.r).norm(), (a.t - b.t * s).norm() / s);

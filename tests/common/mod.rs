@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use biequi::nalgebra::{Matrix3, Rotation3, Unit, Vector3};
-use biequi::{Rigid, SplitMix64};
+use biequi::{RegisterOptions, Registrar, Registration, Rigid, SplitMix64};
 
 #[allow(unused_imports)]
 pub use biequi::synthetic::{crop, room, room_pair, room_pair_radius};
@@ -10,6 +10,24 @@ pub use biequi::synthetic::{crop, room, room_pair, room_pair_radius};
 /// Apply a rigid transform to a cloud.
 pub fn transform(t: &Rigid, p: &[[f64; 3]]) -> Vec<[f64; 3]> {
     p.iter().map(|q| t.apply(q)).collect()
+}
+
+/// `(x, y)` registered with `opts` as given, and again with every coordinate and the voxel size scaled by
+/// `s`: (as given, scaled). The two should differ only in units.
+pub fn register_at_scale(
+    reg: &Registrar,
+    opts: &RegisterOptions,
+    x: &[[f64; 3]],
+    y: &[[f64; 3]],
+    s: f64,
+) -> (Registration, Registration) {
+    let scaled = |p: &[[f64; 3]]| -> Vec<[f64; 3]> { p.iter().map(|q| [q[0] * s, q[1] * s, q[2] * s]).collect() };
+    let base = reg.register_with(x, y, opts).unwrap();
+    let voxel = opts.voxel_size.unwrap_or(reg.config().voxel_size);
+    let small = reg
+        .register_with(&scaled(x), &scaled(y), &opts.clone().with_voxel_size(voxel * s))
+        .unwrap();
+    (base, small)
 }
 
 /// Rotation about `axis` by `angle` radians.

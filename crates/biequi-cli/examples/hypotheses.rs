@@ -4,16 +4,16 @@
 //! and after the verification ICP, and what a score could use after that ICP — overlap of the dense source
 //! with the reference at one and two voxels (`ov1`, `ov2`), coarse-feature similarity of superpoints within
 //! four voxels (`csim`, `ccount`), fine-feature cosine agreement of dense points within a voxel (`fcos`,
-//! `fcount`; the engine's score), how many dense source points land within one voxel (`nn1`) or the
-//! acceptance radius (`nn4`) of their nearest reference point in fine-feature space (`mnn4`: mutual nearest
-//! only), and the hypothesis itself (`[R | t]` row-major, model frame, before its ICP). Run it on validation
+//! `fcount`; the engine's score), how many dense source points land within the acceptance radius of
+//! their nearest reference point in fine-feature space (`nn4`; `mnn4`: mutual nearest only), and the hypothesis itself (`[R | t]` row-major, model frame, before its ICP). Run it on validation
 //! splits only.
 //!
 //!     cargo run --release -p biequi-cli --example hypotheses -- WEIGHTS K DATASET... > hypotheses.tsv
-use biequi_core::geometry::{nearest_within, KnnIndex, Point, Rigid};
+use biequi_core::geometry::{dist2, nearest_within, KnnIndex, Point, Rigid};
 use biequi_core::model::{RunParams, Timings};
 use biequi_core::refine::{icp, Surface, VERIFY_ICP_ITERATIONS};
 use biequi_core::registrar::{prepare, TRAINING_POINT_LIMIT};
+use biequi_core::tensor::{matmul_nt, unit_rows};
 use biequi_core::{Cloud, Registrar};
 use std::path::Path;
 
@@ -37,6 +37,17 @@ fn row_major(t: &Rigid) -> String {
         .join(",")
 }
 
+/// Position of the largest value (the first of equals).
+fn argmax(values: impl Iterator<Item = f32>) -> usize {
+    values
+        .enumerate()
+        .fold(
+            (0, f32::NEG_INFINITY),
+            |best, (k, v)| if v > best.1 { (k, v) } else { best },
+        )
+        .0
+}
+
 fn dot(a: &[f32], b: &[f32]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (*x as f64) * (*y as f64)).sum()
 }
@@ -52,7 +63,7 @@ fn main() -> anyhow::Result<()> {
         sinkhorn_iterations: cfg.sinkhorn_iterations,
         acceptance_radius: cfg.acceptance_radius,
     };
-    println!("set\tbench\tscene\ti\tj\trank\tlgr\trre0\trte0\trre\trte\tov1\tov2\tndense\tcsim\tccount\tfcos\tfcount\tnn1\tnn4\tmnn4\thypothesis");
+    println!("set\tbench\tscene\ti\tj\trank\tlgr\trre0\trte0\trre\trte\tov1\tov2\tndense\tcsim\tccount\tfcos\tfcount\tnn4\tmnn4\thypothesis");
     for dir in &args[3..] {
         let dir = Path::new(dir);
         let set = dir.file_name().unwrap().to_string_lossy().to_string();
@@ -99,32 +110,14 @@ fn main() -> anyhow::Result<()> {
                     let cxf = &trace.clouds[0].coarse_features;
                     let cyf = &trace.clouds[1].coarse_features;
                     // Feature nearest neighbours over all dense points: source → reference, and mutual pairs.
-                    let unit = |f: &[f32]| -> Vec<f32> {
-                        f.chunks_exact(df)
-                            .flat_map(|r| {
-                                let n = r.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
-                                r.iter().map(move |v| v / n)
-                            })
-                            .collect()
-                    };
                     let (nx, ny) = (dense_x.len(), dense_y.len());
-                    let sim = biequi_core::tensor::matmul_nt(&unit(fy), ny, df, &unit(fx), nx);
-                    let argmax = |it: &mut dyn Iterator<Item = f32>| {
-                        it.enumerate()
-                            .fold((0, f32::NEG_INFINITY), |b, (k, v)| if v > b.1 { (k, v) } else { b })
-                            .0
-                    };
-                    let src_nn: Vec<usize> = (0..ny)
-                        .map(|i| argmax(&mut sim[i * nx..(i + 1) * nx].iter().copied()))
-                        .collect();
-                    let ref_nn: Vec<usize> = (0..nx).map(|j| argmax(&mut (0..ny).map(|i| sim[i * nx + j]))).collect();
+                    let sim = matmul_nt(&unit_rows(fy, df), ny, df, &unit_rows(fx, df), nx);
+                    let src_nn: Vec<usize> = sim.chunks_exact(nx).map(|row| argmax(row.iter().copied())).collect();
+                    let ref_nn: Vec<usize> = (0..nx).map(|j| argmax((0..ny).map(|i| sim[i * nx + j]))).collect();
                     let feature_inliers = |t: &Rigid, radius: f64, mutual: bool| {
                         (0..ny)
                             .filter(|&i| !mutual || ref_nn[src_nn[i]] == i)
-                            .filter(|&i| {
-                                biequi_core::geometry::dist2(&t.apply(&dense_y[i]), &dense_x[src_nn[i]])
-                                    < radius * radius
-                            })
+                            .filter(|&i| dist2(&t.apply(&dense_y[i]), &dense_x[src_nn[i]]) < radius * radius)
                             .count()
                     };
                     let xs: Vec<Point> = trace.fine.iter().map(|c| dense_x[c.ref_idx]).collect();
@@ -162,11 +155,10 @@ fn main() -> anyhow::Result<()> {
                                 fcount += 1;
                             }
                         }
-                        let nn1 = feature_inliers(&t, cfg.voxel_size, false);
                         let nn4 = feature_inliers(&t, params.acceptance_radius, false);
                         let mnn4 = feature_inliers(&t, params.acceptance_radius, true);
                         println!(
-                            "{set}\t{bench}\t{s}\t{}\t{}\t{rank}\t{lgr_count}\t{rre0:.3}\t{rte0:.4}\t{rre:.3}\t{rte:.4}\t{ov1}\t{ov2}\t{}\t{csim:.4}\t{ccount}\t{fcos:.4}\t{fcount}\t{nn1}\t{nn4}\t{mnn4}\t{}",
+                            "{set}\t{bench}\t{s}\t{}\t{}\t{rank}\t{lgr_count}\t{rre0:.3}\t{rte0:.4}\t{rre:.3}\t{rte:.4}\t{ov1}\t{ov2}\t{}\t{csim:.4}\t{ccount}\t{fcos:.4}\t{fcount}\t{nn4}\t{mnn4}\t{}",
                             r.i,
                             r.j,
                             dense_y.len(),

@@ -8,6 +8,7 @@
 use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 
 use crate::geometry::{knn_with, nearest_within, KnnIndex, Point, Rigid};
+use crate::tensor::unit_rows;
 
 /// Step size (model units) below which ICP stops.
 pub const CONVERGED: f64 = 1e-7;
@@ -138,18 +139,10 @@ impl<'a> DenseFeatures<'a> {
     /// `reference`: the reference's dense positions; `reference_features`, `source_features`: row-major
     /// `(points, dim)`, one row per dense point of each cloud in the order the source is later given.
     pub fn new(reference: &'a [Point], reference_features: &[f32], source_features: &[f32], dim: usize) -> Self {
-        let unit = |f: &[f32]| -> Vec<f32> {
-            f.chunks_exact(dim.max(1))
-                .flat_map(|row| {
-                    let n = row.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
-                    row.iter().map(move |v| v / n)
-                })
-                .collect()
-        };
         Self {
             reference: KnnIndex::new(reference),
-            reference_features: unit(reference_features),
-            source_features: unit(source_features),
+            reference_features: unit_rows(reference_features, dim),
+            source_features: unit_rows(source_features, dim),
             dim,
         }
     }

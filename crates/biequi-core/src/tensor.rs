@@ -15,6 +15,16 @@ use rayon::prelude::*;
 /// Rows per independently computed GEMM chunk.
 pub const ROW_CHUNK: usize = 128;
 
+/// Every row of the row-major `(N, dim)` set `f` scaled to unit length (a zero row stays zero).
+pub fn unit_rows(f: &[f32], dim: usize) -> Vec<f32> {
+    f.chunks_exact(dim.max(1))
+        .flat_map(|row| {
+            let n = row.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+            row.iter().map(move |v| v / n)
+        })
+        .collect()
+}
+
 /// `dst (m×n) = a (m×k) · b` for `b` any faer view of shape (k×n), sequential.
 pub fn gemm_seq(dst: &mut [f32], a: &[f32], m: usize, k: usize, b: MatRef<'_, f32>, accumulate: bool) {
     let n = b.ncols();
