@@ -84,6 +84,13 @@ def continue_from_snapshot(model: BiEquiFormer, path, epoch_pairs: int) -> dict:
     return {"epoch": epoch, "step": step, "position": position, "wall_s": float(training.get("wall_s", 0.0))}
 
 
+def repeat_low_overlap(pairs, repeats: int):
+    """The training pairs with each 3DLoMatch pair listed `repeats` times: more low-overlap steps per epoch."""
+    if repeats < 1:
+        raise SystemExit("--lomatch-repeats must be at least 1")
+    return pairs + [p for p in pairs if p.benchmark == "3DLoMatch"] * (repeats - 1)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="training dataset root (3DMatch layout)")
@@ -104,6 +111,8 @@ def main(argv=None):
     p.add_argument("--point-limit", type=int, default=6000,
                    help="cap per training cloud: thin further at growing radii (equivariant) until below")
     p.add_argument("--max-pairs", type=int, default=0, help="use only the first N training pairs (0: all)")
+    p.add_argument("--lomatch-repeats", type=int, default=1,
+                   help="times each 3DLoMatch pair appears per epoch (default 1: every pair once)")
     p.add_argument("--checkpoint-every", type=int, default=100)
     p.add_argument("--stop-after", type=int, default=0,
                    help="checkpoint and exit after this many steps in this invocation (0: run to the end)")
@@ -124,6 +133,7 @@ def main(argv=None):
     pairs = list_pairs(args.data)
     if args.max_pairs:
         pairs = pairs[:args.max_pairs]
+    pairs = repeat_low_overlap(pairs, args.lomatch_repeats)
     if not pairs:
         raise SystemExit(f"no pairs under {args.data}/benchmarks")
     val_pairs = list_pairs(args.val_data)[:args.val_pairs] if args.val_data else []

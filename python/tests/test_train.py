@@ -1,4 +1,5 @@
 """Training runs on a 3DMatch-layout dataset, resumes exactly where it stopped, and continues from a snapshot."""
+import dataclasses
 import json
 
 import numpy as np
@@ -64,3 +65,12 @@ def test_continue_from_snapshot(dataset, tmp_path):
     assert sorted(continued) == [4], "only the epoch's remaining step is trained"
     assert continued[4]["epoch"] == 1 and continued[4]["scene"] == straight[4]["scene"]
     assert continued[4]["loss"] == pytest.approx(straight[4]["loss"], rel=1e-6)
+
+
+def test_low_overlap_pairs_repeat(dataset):
+    high, low = list_pairs(dataset)
+    low = dataclasses.replace(low, benchmark="3DLoMatch")
+    assert train.repeat_low_overlap([high, low], 1) == [high, low]
+    assert train.repeat_low_overlap([high, low], 3) == [high, low, low, low]
+    with pytest.raises(SystemExit):
+        train.repeat_low_overlap([high, low], 0)
