@@ -5,8 +5,11 @@
 //! with the reference at one and two voxels (`ov1`, `ov2`), coarse-feature similarity of superpoints within
 //! four voxels (`csim`, `ccount`), fine-feature cosine agreement of dense points within a voxel (`fcos`,
 //! `fcount`; the engine's score), how many dense source points land within the acceptance radius of
-//! their nearest reference point in fine-feature space (`nn4`; `mnn4`: mutual nearest only), and the hypothesis itself (`[R | t]` row-major, model frame, before its ICP). Run it on validation
-//! splits only.
+//! their nearest reference point in fine-feature space (`nn4`; `mnn4`: mutual nearest only), how many of the
+//! `fcos` pairs have a cosine above 0.5 / 0.7 / 0.9 (`hi5`, `hi7`, `hi9`), a soft feature-nearest-neighbour
+//! count over the same pairs (`soft05`, `soft20`: Σ exp((cos − the source point's best cosine) / τ), τ = 0.05
+//! and 0.2), and the hypothesis itself (`[R | t]` row-major, model frame, before its ICP). Run it on
+//! validation splits only.
 //!
 //!     cargo run --release -p biequi-cli --example hypotheses -- WEIGHTS K DATASET... > hypotheses.tsv
 use biequi_core::geometry::{dist2, nearest_within, KnnIndex, Point, Rigid};
@@ -63,7 +66,7 @@ fn main() -> anyhow::Result<()> {
         sinkhorn_iterations: cfg.sinkhorn_iterations,
         acceptance_radius: cfg.acceptance_radius,
     };
-    println!("set\tbench\tscene\ti\tj\trank\tlgr\trre0\trte0\trre\trte\tov1\tov2\tndense\tcsim\tccount\tfcos\tfcount\tnn4\tmnn4\thypothesis");
+    println!("set\tbench\tscene\ti\tj\trank\tlgr\trre0\trte0\trre\trte\tov1\tov2\tndense\tcsim\tccount\tfcos\tfcount\tnn4\tmnn4\thi5\thi7\thi9\tsoft05\tsoft20\thypothesis");
     for dir in &args[3..] {
         let dir = Path::new(dir);
         let set = dir.file_name().unwrap().to_string_lossy().to_string();
@@ -147,21 +150,37 @@ fn main() -> anyhow::Result<()> {
                         let moved_d: Vec<Point> = dense_y.iter().map(|p| t.apply(p)).collect();
                         let nn_d = nearest_within(&dense_index, &moved_d, cfg.voxel_size);
                         let (mut fcos, mut fcount) = (0.0, 0);
+                        // Pairs above cosine 0.5 / 0.7 / 0.9, and soft feature-nearest-neighbour counts:
+                        // exp((cos − the source point's best cosine) / τ) for τ = 0.05 and 0.2.
+                        let (mut high, mut soft) = ([0usize; 3], [0.0f64; 2]);
                         for (i, nn) in nn_d.iter().enumerate() {
                             if let Some((_, j)) = nn {
                                 let a = &fy[i * df..(i + 1) * df];
                                 let b = &fx[j * df..(j + 1) * df];
-                                fcos += dot(a, b) / (dot(a, a).sqrt() * dot(b, b).sqrt()).max(1e-12);
+                                let cos = dot(a, b) / (dot(a, a).sqrt() * dot(b, b).sqrt()).max(1e-12);
+                                fcos += cos;
                                 fcount += 1;
+                                for (h, level) in high.iter_mut().zip([0.5, 0.7, 0.9]) {
+                                    *h += usize::from(cos > level);
+                                }
+                                let best = sim[i * nx + src_nn[i]] as f64;
+                                for (s, tau) in soft.iter_mut().zip([0.05, 0.2]) {
+                                    *s += ((cos - best) / tau).exp();
+                                }
                             }
                         }
                         let nn4 = feature_inliers(&t, params.acceptance_radius, false);
                         let mnn4 = feature_inliers(&t, params.acceptance_radius, true);
                         println!(
-                            "{set}\t{bench}\t{s}\t{}\t{}\t{rank}\t{lgr_count}\t{rre0:.3}\t{rte0:.4}\t{rre:.3}\t{rte:.4}\t{ov1}\t{ov2}\t{}\t{csim:.4}\t{ccount}\t{fcos:.4}\t{fcount}\t{nn4}\t{mnn4}\t{}",
+                            "{set}\t{bench}\t{s}\t{}\t{}\t{rank}\t{lgr_count}\t{rre0:.3}\t{rte0:.4}\t{rre:.3}\t{rte:.4}\t{ov1}\t{ov2}\t{}\t{csim:.4}\t{ccount}\t{fcos:.4}\t{fcount}\t{nn4}\t{mnn4}\t{}\t{}\t{}\t{:.4}\t{:.4}\t{}",
                             r.i,
                             r.j,
                             dense_y.len(),
+                            high[0],
+                            high[1],
+                            high[2],
+                            soft[0],
+                            soft[1],
                             row_major(c)
                         );
                     }
