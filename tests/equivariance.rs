@@ -31,6 +31,7 @@ fn pairs_of(r: &Registration) -> Vec<(usize, usize)> {
     r.correspondences.iter().map(|c| (c.ref_index, c.src_index)).collect()
 }
 
+#[allow(clippy::too_many_arguments)] // a test helper; the protocol loops pass the same context each time
 fn check_pose(
     reg: &Registrar,
     opts: &RegisterOptions,

@@ -80,10 +80,13 @@ pub fn deviation(a: &Rigid, b: &Rigid) -> (f64, f64) {
     ((2.0 * (dr / 2.0).min(1.0).asin()), (a.t - b.t).norm())
 }
 
+/// A real pair: (pair_id, reference, source, ground-truth T_ref_src).
+pub type RealPair = (String, Vec<[f64; 3]>, Vec<[f64; 3]>, [[f64; 4]; 4]);
+
 /// The real pairs listed in `../shared/data/DATASET/pairs.tsv` (pair_id, reference, source, ground-truth
 /// T_ref_src), if present. Columns are found by their header names (`source`, `reference`,
 /// `T_ref_src_row_major`), paths are relative to the list.
-pub fn shared_pairs(dataset: &str) -> Vec<(String, Vec<[f64; 3]>, Vec<[f64; 3]>, [[f64; 4]; 4])> {
+pub fn shared_pairs(dataset: &str) -> Vec<RealPair> {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../shared/data")
         .join(dataset);

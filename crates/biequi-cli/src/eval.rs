@@ -228,7 +228,7 @@ pub fn overall(scenes: &[Summary]) -> Summary {
 /// How a pair's estimate is judged against its ground truth.
 enum Yardstick {
     /// The official 3DMatch test with the pair's `gt.info` information matrix.
-    Info([[f64; 6]; 6]),
+    Info(Box<[[f64; 6]; 6]>),
     /// The RMSE of the source points (pair lists without `gt.info`).
     PointRmse,
 }
@@ -264,7 +264,7 @@ fn scene_pairs(bench_dir: &Path, frag_dir: &Path, all: bool) -> anyhow::Result<V
             ref_path: frag_dir.join(format!("cloud_bin_{}.ply", r.i)),
             src_path: frag_dir.join(format!("cloud_bin_{}.ply", r.j)),
             gt: r.m,
-            yardstick: Yardstick::Info(m),
+            yardstick: Yardstick::Info(Box::new(m)),
         });
     }
     Ok(out)

@@ -47,8 +47,11 @@ fn model_alone(args: &[&str]) -> Output {
     biequi(&[args, &["--max-points", "0", "--refine-iterations", "0"]].concat())
 }
 
+/// (`ref.points`, `src.points`, transform) of the golden file.
+type GoldenPair = (Vec<[f64; 3]>, Vec<[f64; 3]>, [[f64; 4]; 4]);
+
 /// The golden pair (`ref.points`, `src.points`) and the golden transform.
-fn golden() -> (Vec<[f64; 3]>, Vec<[f64; 3]>, [[f64; 4]; 4]) {
+fn golden() -> GoldenPair {
     let b = std::fs::read(root().join("tests/golden/golden.safetensors")).unwrap();
     let (t, _) = biequi_core::weights::read_any(&b).unwrap();
     let pts = |k: &str| {

@@ -11,6 +11,9 @@ use std::time::Instant;
 use biequi_core::tensor::matmul_nt;
 use biequi_core::{ModelConfig, ModelWeights, RegisterOptions, Registrar, Timings};
 
+/// A pair to time: (label for the table, reference points, source points).
+type LabelledPair = (String, Vec<[f64; 3]>, Vec<[f64; 3]>);
+
 fn peak_rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
@@ -144,7 +147,7 @@ fn main() {
         ("", RegisterOptions::default().with_threads(threads).with_max_points(0)),
         (", thinned", RegisterOptions::default().with_threads(threads)),
     ];
-    let mut pairs: Vec<(String, Vec<[f64; 3]>, Vec<[f64; 3]>)> = Vec::new();
+    let mut pairs: Vec<LabelledPair> = Vec::new();
     let (x, y) = biequi_core::synthetic::room_pair_radius(160_000, 1, 1.5);
     pairs.push(("generated room".into(), x, y));
     let frag = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))

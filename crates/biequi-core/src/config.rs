@@ -180,19 +180,19 @@ impl ModelConfig {
         if self.dense_level >= l {
             return err(format!("dense_level {} must be < num_levels {l}", self.dense_level));
         }
-        if self.scalar_dims.iter().any(|&c| c == 0) || self.vector_dims.iter().any(|&c| c == 0) {
+        if self.scalar_dims.contains(&0) || self.vector_dims.contains(&0) {
             return err("scalar_dims and vector_dims must be positive".into());
         }
         if self.knn == 0 || self.num_heads == 0 || self.d_model == 0 || self.d_vector == 0 {
             return err("knn, num_heads, d_model and d_vector must be positive".into());
         }
-        if self.d_model % self.num_heads != 0 || self.d_vector % self.num_heads != 0 {
+        if !self.d_model.is_multiple_of(self.num_heads) || !self.d_vector.is_multiple_of(self.num_heads) {
             return err(format!(
                 "d_model {} and d_vector {} must be divisible by num_heads {}",
                 self.d_model, self.d_vector, self.num_heads
             ));
         }
-        if self.geo_dim == 0 || self.geo_dim % 2 != 0 {
+        if self.geo_dim == 0 || !self.geo_dim.is_multiple_of(2) {
             return err(format!("geo_dim {} must be even and positive", self.geo_dim));
         }
         if !(self.voxel_size > 0.0 && self.voxel_size.is_finite()) {
@@ -204,6 +204,7 @@ impl ModelConfig {
         if self.patch_size == 0 || self.fine_topk == 0 || self.gram_dim == 0 {
             return err("patch_size, fine_topk and gram_dim must be positive".into());
         }
+        #[allow(clippy::neg_cmp_op_on_partial_ord)] // negated so that NaN is rejected too
         if !(self.acceptance_radius > 0.0) {
             return err("acceptance_radius must be positive".into());
         }

@@ -562,11 +562,8 @@ impl Rigid {
     /// As a homogeneous 4×4 row-major array.
     pub fn to_array(&self) -> [[f64; 4]; 4] {
         let mut m = [[0.0; 4]; 4];
-        for i in 0..3 {
-            for j in 0..3 {
-                m[i][j] = self.r[(i, j)];
-            }
-            m[i][3] = self.t[i];
+        for (i, row) in m.iter_mut().take(3).enumerate() {
+            *row = [self.r[(i, 0)], self.r[(i, 1)], self.r[(i, 2)], self.t[i]];
         }
         m[3][3] = 1.0;
         m

@@ -91,7 +91,7 @@ pub fn local_to_global(
         ranked.push((None, count(&t), t));
     }
     // Stable: ties keep coarse-pair order.
-    ranked.sort_by(|a, b| b.1.cmp(&a.1));
+    ranked.sort_by_key(|r| std::cmp::Reverse(r.1));
     let (winner, _, t) = ranked[0];
     let inliers = inlier_mask(&t, &xs, &yy, acceptance_radius);
     Ok(LgrResult {

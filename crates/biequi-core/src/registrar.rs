@@ -213,6 +213,7 @@ pub fn prepare(p: &[Point], cloud: Cloud, scale: f64, voxel: f64, max_points: us
     }
     // MODEL.md §2 (choice): second principal standard deviation below v/2 (model units) = collinear.
     let ev = covariance_eigenvalues(&points);
+    #[allow(clippy::neg_cmp_op_on_partial_ord)] // negated so that NaN fails the check too
     if !(ev[1].max(0.0).sqrt() >= 0.5 * voxel) {
         return Err(Error::Degenerate {
             cloud,

@@ -145,11 +145,13 @@ pub fn sigmoid(x: f32) -> f32 {
 #[inline(always)]
 pub fn exp_f32(x: f32) -> f32 {
     const MAGIC: f32 = 12_582_912.0; // 1.5·2^23: adding it rounds to an integer held in the low bits
+    #[allow(clippy::manual_clamp)] // not `clamp`: that keeps NaN, this maps it to −87 (see above)
     let xc = x.max(-87.0).min(88.0);
     let t = xc * std::f32::consts::LOG2_E + MAGIC;
     let n = t - MAGIC;
     // n as an integer straight from the bit pattern (no float→int conversion, so the loop vectorises)
     let ni = t.to_bits().wrapping_sub(MAGIC.to_bits());
+    #[allow(clippy::excessive_precision)] // 0.693359375 = 355/512 exactly, so n·C1 is exact
     let r = (xc - n * 0.693_359_375) + n * 2.121_944_4e-4; // Cephes split of ln 2
     let p = 1.0
         + r * (1.0

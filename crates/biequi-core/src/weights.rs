@@ -308,8 +308,11 @@ pub struct AnyTensor {
     pub data: Vec<f64>,
 }
 
+/// Every tensor of a safetensors file by name, and the file's metadata (what [`read_any`] returns).
+pub type TensorsAndMetadata = (BTreeMap<String, AnyTensor>, HashMap<String, String>);
+
 /// Read every tensor of a safetensors file (F32, F64, I64, I32) as f64, plus its metadata.
-pub fn read_any(bytes: &[u8]) -> Result<(BTreeMap<String, AnyTensor>, HashMap<String, String>), WeightsError> {
+pub fn read_any(bytes: &[u8]) -> Result<TensorsAndMetadata, WeightsError> {
     let st = SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Parse(e.to_string()))?;
     let (_, meta) = SafeTensors::read_metadata(bytes).map_err(|e| WeightsError::Parse(e.to_string()))?;
     let mut out = BTreeMap::new();

@@ -243,7 +243,7 @@ impl Primitive {
                 if ray.d.z.abs() > 1e-12 {
                     for (zc, nz) in [(z0, -1.0), (z1, 1.0)] {
                         let t = (zc - ray.o.z) / ray.d.z;
-                        if t > t_min && t < t_max && best.map_or(true, |(tb, _)| t < tb) {
+                        if t > t_min && t < t_max && best.is_none_or(|(tb, _)| t < tb) {
                             let x = ox + t * ray.d.x;
                             let y = oy + t * ray.d.y;
                             if x * x + y * y <= radius * radius && ray.d.z * nz < 0.0 {

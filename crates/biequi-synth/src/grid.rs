@@ -113,7 +113,7 @@ impl<'a> PointGrid<'a> {
                             let d2 = (p[0] as f64 - q[0]).powi(2)
                                 + (p[1] as f64 - q[1]).powi(2)
                                 + (p[2] as f64 - q[2]).powi(2);
-                            if d2 <= r2 && best.map_or(true, |(bi, bd)| d2 < bd || (d2 == bd && i < bi)) {
+                            if d2 <= r2 && best.is_none_or(|(bi, bd)| d2 < bd || (d2 == bd && i < bi)) {
                                 best = Some((i, d2));
                             }
                         }
@@ -203,7 +203,7 @@ mod tests {
             let mut best: Option<(u32, f64)> = None;
             for (i, p) in pts.iter().enumerate() {
                 let d2 = (p[0] as f64 - q[0]).powi(2) + (p[1] as f64 - q[1]).powi(2) + (p[2] as f64 - q[2]).powi(2);
-                if d2 <= rad * rad && best.map_or(true, |(_, bd)| d2 < bd) {
+                if d2 <= rad * rad && best.is_none_or(|(_, bd)| d2 < bd) {
                     best = Some((i as u32, d2));
                 }
             }

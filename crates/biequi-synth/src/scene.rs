@@ -954,8 +954,8 @@ impl<'r> Builder<'r> {
             ],
         };
         // The first item of each list anchors the room; the rest are drawn at random.
-        if !(ri > 0 && self.rects[ri].room == 0 && self.rects.len() > 1 && self.rng.chance(0.5))
-            && !self.mesh_furniture(ri)
+        if !((ri > 0 && self.rects[ri].room == 0 && self.rects.len() > 1 && self.rng.chance(0.5))
+            || self.mesh_furniture(ri))
         {
             main[0](self, ri);
         }
@@ -1098,8 +1098,7 @@ impl<'r> Builder<'r> {
             (-(w / 2.0 + 0.3), 0.0, -std::f64::consts::FRAC_PI_2),
             (w / 2.0 + 0.3, 0.0, std::f64::consts::FRAC_PI_2),
         ];
-        for k in 0..n_ch as usize {
-            let (lx, ly, dth) = sides[k];
+        for &(lx, ly, dth) in sides.iter().take(n_ch as usize) {
             // Chairs face the table: their back (local +y) points away from it.
             let jitter = self.rng.range(-0.25, 0.25);
             let c = fr.sub(

@@ -110,7 +110,7 @@ pub fn cloud_stats(pts: &[[f32; 3]]) -> CloudStats {
                 .step_by(4)
                 .filter(|&&i| (nrm.dot(&sub[i]) - d).abs() < 0.02)
                 .count();
-            if best.map_or(true, |(bc, _, _)| count > bc) {
+            if best.is_none_or(|(bc, _, _)| count > bc) {
                 best = Some((count, nrm, d));
             }
         }

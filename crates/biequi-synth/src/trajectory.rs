@@ -144,7 +144,7 @@ fn waypoints(scene: &Scene, length: f64, cfg: &TrajectoryConfig, rng: &mut Split
             free_point(scene, rng)
         };
         let dist = ((cand[0] - cur[0]).powi(2) + (cand[1] - cur[1]).powi(2)).sqrt();
-        if dist < 0.8 || dist > 4.0 || !scene.is_free(cand[0], cand[1], 0.4, 0.3) {
+        if !(0.8..=4.0).contains(&dist) || !scene.is_free(cand[0], cand[1], 0.4, 0.3) {
             continue;
         }
         let (Some(ra), Some(rb)) = (scene.rect_at(cur[0], cur[1], 0.0), scene.rect_at(cand[0], cand[1], 0.0)) else {
@@ -168,7 +168,7 @@ fn waypoints(scene: &Scene, length: f64, cfg: &TrajectoryConfig, rng: &mut Split
         let mut ok = true;
         for (k, &(p, passage)) in chain.iter().enumerate() {
             let prev_passage = k > 0 && chain[k - 1].1;
-            if !(passage && prev_passage) && !segment_free(scene, prev, p) {
+            if !((passage && prev_passage) || segment_free(scene, prev, p)) {
                 ok = false;
                 break;
             }

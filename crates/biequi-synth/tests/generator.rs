@@ -330,7 +330,7 @@ fn information_matrices_have_the_benchmark_structure() {
         assert_eq!(info.keys().collect::<Vec<_>>(), log.keys().collect::<Vec<_>>());
         for (&(i, j), m) in &info {
             let n = m[(0, 0)];
-            assert!(n >= 1.0 && n <= 5000.0 && n.fract() == 0.0, "{i}-{j}: N = {n}");
+            assert!((1.0..=5000.0).contains(&n) && n.fract() == 0.0, "{i}-{j}: N = {n}");
             for a in 0..3 {
                 assert_eq!(m[(a, a)], n);
             }
@@ -378,7 +378,7 @@ fn output_is_identical_on_one_and_two_threads() {
     for (k, v) in &trees[0] {
         assert!(v == &trees[1][k], "{} differs between 1 and 2 threads", k.display());
     }
-    assert!(trees[0].len() >= 2 * 4 + 2 * 6 + 1);
+    assert!(trees[0].len() > 2 * 4 + 2 * 6);
 }
 
 /// Synthetic against real fragments: prints both sets of statistics; skipped without the real data.
