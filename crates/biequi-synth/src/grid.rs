@@ -98,29 +98,12 @@ impl<'a> PointGrid<'a> {
 
     /// Nearest point within `r` (≤ cell) of `q`: its index and squared distance. Ties go to the lower index.
     pub fn nearest_within(&self, q: [f64; 3], r: f64) -> Option<(u32, f64)> {
-        let c = cell_of(q, self.inv);
-        if !self.near.contains(&cell_key(c[0], c[1], c[2])) {
-            return None;
-        }
-        let r2 = r * r;
         let mut best: Option<(u32, f64)> = None;
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    if let Some(&(a, b)) = self.ranges.get(&cell_key(c[0] + dx, c[1] + dy, c[2] + dz)) {
-                        for &i in &self.order[a as usize..b as usize] {
-                            let p = self.pts[i as usize];
-                            let d2 = (p[0] as f64 - q[0]).powi(2)
-                                + (p[1] as f64 - q[1]).powi(2)
-                                + (p[2] as f64 - q[2]).powi(2);
-                            if d2 <= r2 && best.is_none_or(|(bi, bd)| d2 < bd || (d2 == bd && i < bi)) {
-                                best = Some((i, d2));
-                            }
-                        }
-                    }
-                }
+        self.for_each_within(q, r, |i, d2| {
+            if best.is_none_or(|(bi, bd)| d2 < bd || (d2 == bd && i < bi)) {
+                best = Some((i, d2));
             }
-        }
+        });
         best
     }
 

@@ -1,7 +1,7 @@
 //! Scenes with catalogue meshes from `../shared/assets` (skipped, saying so, when the library is absent).
 
 use biequi_synth::assets::AssetLibrary;
-use biequi_synth::dataset::generate_scene_data_with;
+use biequi_synth::dataset::{generate_scene_data_with, SceneData};
 use biequi_synth::geom::{Ray, Shape};
 use biequi_synth::scene::{generate_scene_with, MeshMix};
 use biequi_synth::{CameraConfig, SynthConfig, TEST_SEEDS};
@@ -82,6 +82,29 @@ fn mesh_scenes_are_deterministic_and_keep_the_camera_out_of_furniture() {
     assert!(with_meshes >= 5, "only {with_meshes} of 6 scenes have meshes");
 }
 
+/// For every pair, every `stride`-th point of its source fragment mapped by the ground truth into the reference
+/// camera's frame and kept when that camera's image holds it: the ray from the reference camera towards the point
+/// and the point's distance along it.
+fn rays_from_reference(data: &SceneData, stride: usize) -> Vec<(Ray, f64)> {
+    let mut rays = Vec::new();
+    for p in &data.pairs {
+        let pose_i = data.fragments[p.i].pose;
+        for q in data.fragments[p.j].points.iter().step_by(stride) {
+            let x = (p.t_ref_src * nalgebra::Vector4::new(q[0] as f64, q[1] as f64, q[2] as f64, 1.0)).xyz();
+            if x.z < 0.4 || (585.0 * x.x / x.z).abs() > 320.0 || (585.0 * x.y / x.z).abs() > 240.0 {
+                continue;
+            }
+            let d = x.norm();
+            let ray = Ray {
+                o: pose_i.translation.vector,
+                d: pose_i.rotation * (x / d),
+            };
+            rays.push((ray, d));
+        }
+    }
+    rays
+}
+
 /// Noise-free: points of fragment j that the reference camera sees on a mesh triangle, mapped by the
 /// ground truth, lie on that triangle's surface.
 #[test]
@@ -105,33 +128,21 @@ fn mesh_surface_points_coincide_under_ground_truth() {
         }),
     );
     let (mut on_mesh, mut off_mesh) = (0usize, 0usize);
-    for p in &data.pairs {
-        let pose_i = data.fragments[p.i].pose;
-        for q in data.fragments[p.j].points.iter().step_by(3) {
-            let x = (p.t_ref_src * nalgebra::Vector4::new(q[0] as f64, q[1] as f64, q[2] as f64, 1.0)).xyz();
-            if x.z < 0.4 || (585.0 * x.x / x.z).abs() > 320.0 || (585.0 * x.y / x.z).abs() > 240.0 {
-                continue;
-            }
-            let d = x.norm();
-            let ray = Ray {
-                o: pose_i.translation.vector,
-                d: pose_i.rotation * (x / d),
-            };
-            let Some(h) = scene.bvh.intersect(&ray, 1e-6, 100.0) else {
-                continue;
-            };
-            if !matches!(scene.bvh.prims[h.prim as usize].shape, Shape::Triangle { .. }) {
-                continue;
-            }
-            // Only points that are not occluded from the reference camera.
-            if h.t < d - 0.01 {
-                continue;
-            }
-            if (h.t - d).abs() < 0.003 {
-                on_mesh += 1;
-            } else {
-                off_mesh += 1;
-            }
+    for (ray, d) in rays_from_reference(&data, 3) {
+        let Some(h) = scene.bvh.intersect(&ray, 1e-6, 100.0) else {
+            continue;
+        };
+        if !matches!(scene.bvh.prims[h.prim as usize].shape, Shape::Triangle { .. }) {
+            continue;
+        }
+        // Only points that are not occluded from the reference camera.
+        if h.t < d - 0.01 {
+            continue;
+        }
+        if (h.t - d).abs() < 0.003 {
+            on_mesh += 1;
+        } else {
+            off_mesh += 1;
         }
     }
     assert!(on_mesh >= 500, "only {on_mesh} mesh points checked");
@@ -213,24 +224,12 @@ fn whole_rooms_have_free_floor_and_exact_ground_truth() {
     let mi = data.meshes_used[0];
     let scene = biequi_synth::scene::room_scene(seed, lib, mi);
     let (mut on, mut front) = (0usize, 0usize);
-    for p in &data.pairs {
-        let pose_i = data.fragments[p.i].pose;
-        for q in data.fragments[p.j].points.iter().step_by(5) {
-            let x = (p.t_ref_src * nalgebra::Vector4::new(q[0] as f64, q[1] as f64, q[2] as f64, 1.0)).xyz();
-            if x.z < 0.4 || (585.0 * x.x / x.z).abs() > 320.0 || (585.0 * x.y / x.z).abs() > 240.0 {
-                continue;
-            }
-            let d = x.norm();
-            let ray = Ray {
-                o: pose_i.translation.vector,
-                d: pose_i.rotation * (x / d),
-            };
-            let t = scene.bvh.intersect(&ray, 1e-6, 100.0).map_or(f64::INFINITY, |h| h.t);
-            if (t - d).abs() < 0.003 {
-                on += 1;
-            } else if t > d + 0.003 {
-                front += 1;
-            }
+    for (ray, d) in rays_from_reference(&data, 5) {
+        let t = scene.bvh.intersect(&ray, 1e-6, 100.0).map_or(f64::INFINITY, |h| h.t);
+        if (t - d).abs() < 0.003 {
+            on += 1;
+        } else if t > d + 0.003 {
+            front += 1;
         }
     }
     assert!(on >= 500, "{}: only {on} points on the surface", data.source);
