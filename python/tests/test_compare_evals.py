@@ -1,0 +1,66 @@
+"""scripts/compare-evals: the ship rule on hand-made evaluation reports."""
+import importlib.machinery
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "compare-evals"
+
+
+@pytest.fixture(scope="module")
+def compare_evals():
+    loader = importlib.machinery.SourceFileLoader("compare_evals", str(SCRIPT))
+    module = importlib.util.module_from_spec(importlib.util.spec_from_loader("compare_evals", loader))
+    loader.exec_module(module)
+    return module
+
+
+def report(sets):
+    """`sets`: label -> list of (rr, pairs, inlier ratio) per scene; the set's ratio is the mean over scenes."""
+    out = {}
+    for label, scenes in sets.items():
+        rows = [{"scene": f"s{i}", "rr": rr, "pairs": n, "inlier_ratio": ir} for i, (rr, n, ir) in enumerate(scenes)]
+        out[label] = {"scenes": rows, "overall": {"inlier_ratio": sum(ir for _, _, ir in scenes) / len(scenes)}}
+    return {"sets": out}
+
+
+BASE = {"a": [(1.0, 4, 0.10), (0.5, 4, 0.08), (0.5, 2, 0.06)], "b": [(0.0, 3, 0.02), (1.0, 3, 0.04)]}
+
+
+def shifted(shift_a, shift_b, rr_first=1.0):
+    """BASE with every inlier ratio of set a and b moved by the given per-scene shifts."""
+    a = [(rr_first if i == 0 else rr, n, ir + d) for i, ((rr, n, ir), d) in enumerate(zip(BASE["a"], shift_a))]
+    b = [(rr, n, ir + d) for (rr, n, ir), d in zip(BASE["b"], shift_b)]
+    return report({"a": a, "b": b})
+
+
+def test_uniform_gain_passes(compare_evals):
+    row = compare_evals.compare(report(BASE), shifted([0.01, 0.01, 0.01], [0.002, 0.002]))
+    assert row["passes"], row["reasons"]
+    assert row["total"] == 4 + 2 + 1 + 0 + 3
+    mean, se, wins, n = row["cells"][0][3:]
+    assert mean == pytest.approx(1.0) and se == pytest.approx(0.0, abs=1e-12) and (wins, n) == (3, 3)
+
+
+def test_a_set_lower_beyond_its_noise_fails_even_with_a_higher_mean(compare_evals):
+    row = compare_evals.compare(report(BASE), shifted([0.05, 0.05, 0.05], [-0.004, -0.006]))
+    assert not row["passes"]
+    assert row["reasons"] == ["b: more than one standard error lower"]
+
+
+def test_a_set_lower_within_its_noise_passes(compare_evals):
+    # Differences -0.4 and +0.2 points: mean -0.1, standard error 0.3.
+    row = compare_evals.compare(report(BASE), shifted([0.01, 0.01, 0.01], [-0.004, 0.002]))
+    assert row["passes"], row["reasons"]
+
+
+def test_fewer_pairs_fail(compare_evals):
+    row = compare_evals.compare(report(BASE), shifted([0.01, 0.01, 0.01], [0.002, 0.002], rr_first=0.5))
+    assert row["reasons"] == ["pairs 8 < 10"]
+
+
+def test_reports_of_different_scenes_are_refused(compare_evals):
+    other = report({"a": BASE["a"][:2], "b": BASE["b"]})
+    with pytest.raises(ValueError, match="different scenes"):
+        compare_evals.compare(report(BASE), other)
