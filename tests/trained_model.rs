@@ -41,8 +41,8 @@ fn shipped_model_loads_and_registers() {
 /// `biequi eval ../shared/data/bunny/pairs.tsv --voxel-size 0.00125`.
 const BUNNY_VOXEL: f64 = 0.00125;
 
-/// Of the 23 pairs the shipped file registers 23 and FPFH + RANSAC 22 (models/README.md); earlier files
-/// registered 18–20 with today's defaults. The floor leaves room for a snapshot's noise and
+/// Of the 23 pairs the shipped file registers 22 and FPFH + RANSAC 22 (models/README.md); earlier files
+/// registered 18–23 with today's defaults. The floor leaves room for a snapshot's noise and
 /// fails a broken model.
 const BUNNY_RECALL_FLOOR: usize = 16;
 
