@@ -96,9 +96,19 @@ def test_script_bins_pairs_and_counts_outcomes(script, tmp_path):
     results = tmp_path / "eval.csv"
     results.write_text("scene,reference,source,pose,success\ns,0,2,0,0\ns,1,3,0,1\ns,1,3,1,0\n")
 
+    baseline = tmp_path / "fpfh.txt"  # baseline_fpfh's JSON lines: one per pair, then a summary
+    baseline.write_text('{"scene": "s", "pair": [0, 2], "success": true}\n{"scene": "s", "pair": [1, 3], '
+                        '"success": false}\n{"benchmark": "3DMatch", "pairs": 2}\n')
+    assert script.outcomes(baseline) == {("s", 0, 2): True, ("s", 1, 3): False}
+
     eig = script.constraints(tmp_path, "3DMatch")
     assert sorted(eig) == [("s", 0, 2), ("s", 1, 3)]  # consecutive fragments are not scored
     rows = script.table(eig, {"m": script.outcomes(results)})
     assert rows[2] == "| e₁ < 0.005 | 1 | 0 |"
     assert rows[-2] == "| e₁ ≥ 0.02 | 1 | 1 |"
     assert rows[-1] == "| all | 2 | 1 |"
+    # One scene: of its two pairs only the corner is constrained, and the method registered it.
+    assert script.recalls(eig, {"m": script.outcomes(results)}) == [
+        "recall if exactly the pairs at e₁ ≥ 0.005 register: 50.0 %",
+        "m: recall on the pairs at e₁ ≥ 0.005: 100.0 %",
+    ]

@@ -12,8 +12,9 @@ use crate::weights::ModelWeights;
 use crate::ModelConfig;
 
 /// The per-cloud point cap that `biequi-small` was trained with (`python -m biequi_ref.train --point-limit`,
-/// after thinning at half the voxel size): the default of [`RegisterOptions::max_points`]. Denser inputs
-/// than the training data cost the model about half its inlier ratio (models/README.md).
+/// after thinning at half the voxel size): the default of [`RegisterOptions::max_points`]. Inputs at full
+/// density cost the model about half its inlier ratio; caps of 9,000 and 12,000 raised it on validation
+/// but not on the test sets, real scans included (models/README.md, "Input cap").
 pub const TRAINING_POINT_LIMIT: usize = 6000;
 
 /// The default of [`RegisterOptions::refine_iterations`]: ICP from a correct LGR estimate settles in 5–20.
