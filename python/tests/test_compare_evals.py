@@ -1,19 +1,7 @@
 """scripts/compare-evals: the ship rule on hand-made evaluation reports."""
-import importlib.machinery
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "compare-evals"
-
-
-@pytest.fixture(scope="module")
-def compare_evals():
-    loader = importlib.machinery.SourceFileLoader("compare_evals", str(SCRIPT))
-    module = importlib.util.module_from_spec(importlib.util.spec_from_loader("compare_evals", loader))
-    loader.exec_module(module)
-    return module
+SCRIPT_NAME = "compare-evals"
 
 
 def report(sets):
@@ -35,32 +23,32 @@ def shifted(shift_a, shift_b, rr_first=1.0):
     return report({"a": a, "b": b})
 
 
-def test_uniform_gain_passes(compare_evals):
-    row = compare_evals.compare(report(BASE), shifted([0.01, 0.01, 0.01], [0.002, 0.002]))
+def test_uniform_gain_passes(script):
+    row = script.compare(report(BASE), shifted([0.01, 0.01, 0.01], [0.002, 0.002]))
     assert row["passes"], row["reasons"]
     assert row["total"] == 4 + 2 + 1 + 0 + 3
     mean, se, wins, n = row["cells"][0][3:]
     assert mean == pytest.approx(1.0) and se == pytest.approx(0.0, abs=1e-12) and (wins, n) == (3, 3)
 
 
-def test_a_set_lower_beyond_its_noise_fails_even_with_a_higher_mean(compare_evals):
-    row = compare_evals.compare(report(BASE), shifted([0.05, 0.05, 0.05], [-0.004, -0.006]))
+def test_a_set_lower_beyond_its_noise_fails_even_with_a_higher_mean(script):
+    row = script.compare(report(BASE), shifted([0.05, 0.05, 0.05], [-0.004, -0.006]))
     assert not row["passes"]
     assert row["reasons"] == ["b: more than one standard error lower"]
 
 
-def test_a_set_lower_within_its_noise_passes(compare_evals):
+def test_a_set_lower_within_its_noise_passes(script):
     # Differences -0.4 and +0.2 points: mean -0.1, standard error 0.3.
-    row = compare_evals.compare(report(BASE), shifted([0.01, 0.01, 0.01], [-0.004, 0.002]))
+    row = script.compare(report(BASE), shifted([0.01, 0.01, 0.01], [-0.004, 0.002]))
     assert row["passes"], row["reasons"]
 
 
-def test_fewer_pairs_fail(compare_evals):
-    row = compare_evals.compare(report(BASE), shifted([0.01, 0.01, 0.01], [0.002, 0.002], rr_first=0.5))
+def test_fewer_pairs_fail(script):
+    row = script.compare(report(BASE), shifted([0.01, 0.01, 0.01], [0.002, 0.002], rr_first=0.5))
     assert row["reasons"] == ["pairs 8 < 10"]
 
 
-def test_reports_of_different_scenes_are_refused(compare_evals):
+def test_reports_of_different_scenes_are_refused(script):
     other = report({"a": BASE["a"][:2], "b": BASE["b"]})
     with pytest.raises(ValueError, match="different scenes"):
-        compare_evals.compare(report(BASE), other)
+        script.compare(report(BASE), other)

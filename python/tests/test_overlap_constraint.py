@@ -1,15 +1,10 @@
 """metrics.overlap_constraint and scripts/overlap-constraint: which overlaps pin down a rigid motion."""
-import importlib.machinery
-import importlib.util
-from pathlib import Path
-
 import numpy as np
-import pytest
 
 from biequi_ref.data import write_ply
 from biequi_ref.metrics import overlap_constraint
 
-SCRIPT = Path(__file__).resolve().parents[2] / "scripts" / "overlap-constraint"
+SCRIPT_NAME = "overlap-constraint"
 
 
 def grid(u, v, spacing=0.01):
@@ -72,14 +67,6 @@ def test_independent_of_the_pose_of_either_cloud():
     # Moving the reference by a and the source by b changes the ground truth to a · t · b⁻¹.
     moved = overlap_constraint(apply(a, ref), apply(b, src), a @ t @ np.linalg.inv(b))
     assert np.allclose(moved, overlap_constraint(ref, src, t), atol=1e-10)
-
-
-@pytest.fixture(scope="module")
-def script():
-    loader = importlib.machinery.SourceFileLoader("overlap_constraint", str(SCRIPT))
-    module = importlib.util.module_from_spec(importlib.util.spec_from_loader("overlap_constraint", loader))
-    loader.exec_module(module)
-    return module
 
 
 def test_script_bins_pairs_and_counts_outcomes(script, tmp_path):
