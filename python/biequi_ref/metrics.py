@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 def project_so3(r: np.ndarray) -> np.ndarray:
@@ -35,8 +36,6 @@ def overlap_constraint(reference: np.ndarray, source: np.ndarray, t_ref_src: np.
     smallest eigenvalues are then ~0, and no method that sees only geometry can tell the true pose from its
     neighbours. The eigenvalues do not depend on the pair's pose. An empty overlap gives zeros.
     """
-    from scipy.spatial import cKDTree
-
     tree = cKDTree(reference)
     moved = source @ t_ref_src[:3, :3].T + t_ref_src[:3, 3]
     dist, _ = tree.query(moved, distance_upper_bound=radius)
@@ -46,7 +45,8 @@ def overlap_constraint(reference: np.ndarray, source: np.ndarray, t_ref_src: np.
     if len(overlap) < neighbours:
         return np.zeros(6)
     _, near = tree.query(overlap, k=neighbours)
-    local = reference[near] - reference[near].mean(axis=1, keepdims=True)
+    local = reference[near]
+    local -= local.mean(axis=1, keepdims=True)
     normals = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))[1][:, :, 0]
     centred = overlap - overlap.mean(axis=0)
     rho = np.sqrt(np.mean(np.sum(centred ** 2, axis=1)))

@@ -32,7 +32,7 @@ def apply(t, p):
 
 
 def pair(reference):
-    """The reference, and a source that is the reference moved by a random pose, with that pose's inverse."""
+    """(reference, source, T_ref_src): the source is the reference moved by the inverse of a random pose."""
     t = rigid(1)
     return reference, apply(np.linalg.inv(t), reference), t
 
