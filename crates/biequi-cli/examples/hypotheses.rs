@@ -1,4 +1,4 @@
-//! Diagnostic behind the verification score (models/README.md, "Refinement stage"): for every scored pair
+//! Diagnostic behind the verification score (models/TRAINING-LOG.md, "Refinement stage"): for every scored pair
 //! (j − i > 1) of synthetic datasets in the 3DMatch layout, and for each of its K best local-to-global
 //! hypotheses, one TSV row: the hypothesis' LGR inlier count, its errors against the ground truth before
 //! and after the verification ICP, and what a score could use after that ICP — overlap of the dense source

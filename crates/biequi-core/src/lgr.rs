@@ -76,7 +76,8 @@ pub fn local_to_global(
         t
     };
     // Each hypothesis is refined before it is scored, so hypotheses compete at their best: on the
-    // validation splits a correct one wins more often than by raw counts (models/README.md).
+    // validation splits a correct one wins more often than by raw counts (models/TRAINING-LOG.md,
+    // "Refinement stage").
     let mut ranked: Vec<(Option<usize>, usize, Rigid)> = ranges
         .par_iter()
         .enumerate()

@@ -1,7 +1,7 @@
 //! The last stage, on the two clouds the model saw (model frame): verification of the leading
 //! local-to-global hypotheses by how well the model's features agree where each lays the source onto the
 //! reference, then trimmed point-to-plane ICP from the chosen one. Thinning the inputs to the training
-//! density costs fine-matching accuracy (models/README.md, "Input density"); ICP on the same clouds
+//! density costs fine-matching accuracy (models/TRAINING-LOG.md, "Input density"); ICP on the same clouds
 //! recovers it. Exact nearest neighbours, PCA normals, invariant features and a step linearised about the
 //! pairs' own centroid all commute with rigid motions, so the stage stays equivariant.
 

@@ -14,7 +14,7 @@ use crate::ModelConfig;
 /// The per-cloud point cap that `biequi-small` was trained with (`python -m biequi_ref.train --point-limit`,
 /// after thinning at half the voxel size): the default of [`RegisterOptions::max_points`]. Inputs at full
 /// density cost the model about half its inlier ratio; caps of 9,000 and 12,000 raised it on validation
-/// but not on the test sets, real scans included (models/README.md, "Input cap").
+/// but not on the test sets, real scans included (models/TRAINING-LOG.md, "Input cap").
 pub const TRAINING_POINT_LIMIT: usize = 6000;
 
 /// The default of [`RegisterOptions::refine_iterations`]: ICP from a correct LGR estimate settles in 5–20.
@@ -22,7 +22,8 @@ pub const REFINE_ITERATIONS: usize = 30;
 
 /// The default of [`RegisterOptions::verify_hypotheses`]. With the shipped weights, on the larger validation
 /// splits, feature agreement registered three pairs more from the best 16 than from the best 8 (all in
-/// low overlap, where the correct hypothesis often ranks low), and no more from 32 (models/README.md).
+/// low overlap, where the correct hypothesis often ranks low), and no more from 32 (models/TRAINING-LOG.md,
+/// "Larger validation split; sixteen hypotheses verified").
 pub const VERIFY_HYPOTHESES: usize = 16;
 
 /// Options of one registration. Every field defaults to `None`, meaning "use the model's value".
