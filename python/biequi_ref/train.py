@@ -12,6 +12,7 @@ bi-equivariant, so the loss does not depend on the poses (tests/test_loss.py).
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import sys
@@ -91,6 +92,24 @@ def repeat_low_overlap(pairs, repeats: int):
     return pairs + [p for p in pairs if p.benchmark == "3DLoMatch"] * (repeats - 1)
 
 
+def drop_unconstrained(pairs, tables, minimum: float):
+    """The training pairs without those whose ground-truth overlap leaves a motion free: e₁ (the smallest
+    eigenvalue of `biequi_ref.metrics.overlap_constraint`, read from `scripts/overlap-constraint --all-pairs
+    --tsv` tables) below `minimum`. On a bare wall no feature can tell the matching patch from its neighbours, so
+    such a pair's losses ask the features for the impossible. Every pair must have a row."""
+    e1 = {}
+    for path in tables:
+        with open(path) as f:
+            for row in csv.DictReader(f, delimiter="\t"):
+                e1[(row["scene"], int(row["i"]), int(row["j"]))] = float(row["e1"])
+    missing = [q for q in pairs if (q.scene, q.ref_id, q.src_id) not in e1]
+    if missing:
+        q = missing[0]
+        raise SystemExit(f"--constraint-tables have no row for {q.scene} {q.ref_id}-{q.src_id} "
+                         f"({len(missing)} pairs without one; write them with scripts/overlap-constraint --all-pairs)")
+    return [q for q in pairs if e1[(q.scene, q.ref_id, q.src_id)] >= minimum]
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="training dataset root (3DMatch layout)")
@@ -113,6 +132,11 @@ def main(argv=None):
     p.add_argument("--max-pairs", type=int, default=0, help="use only the first N training pairs (0: all)")
     p.add_argument("--lomatch-repeats", type=int, default=1,
                    help="times each 3DLoMatch pair appears per epoch (default 1: every pair once)")
+    p.add_argument("--constraint-tables", nargs="+", default=[], metavar="TSV",
+                   help="leave out the training pairs whose overlap constraint e1 in these tables "
+                        "(scripts/overlap-constraint --all-pairs --tsv, one per benchmark) is below --min-constraint")
+    p.add_argument("--min-constraint", type=float, default=0.005,
+                   help="the e1 below which --constraint-tables drop a pair (a noisy bare wall gives about 0.003)")
     p.add_argument("--checkpoint-every", type=int, default=100)
     p.add_argument("--stop-after", type=int, default=0,
                    help="checkpoint and exit after this many steps in this invocation (0: run to the end)")
@@ -133,6 +157,10 @@ def main(argv=None):
     pairs = list_pairs(args.data)
     if args.max_pairs:
         pairs = pairs[:args.max_pairs]
+    if args.constraint_tables:
+        listed = len(pairs)
+        pairs = drop_unconstrained(pairs, args.constraint_tables, args.min_constraint)
+        print(f"left out {listed - len(pairs)} of {listed} pairs with e1 < {args.min_constraint:g}", file=sys.stderr)
     pairs = repeat_low_overlap(pairs, args.lomatch_repeats)
     if not pairs:
         raise SystemExit(f"no pairs under {args.data}/benchmarks")

@@ -90,6 +90,7 @@ def test_script_bins_pairs_and_counts_outcomes(script, tmp_path):
 
     eig = script.constraints(tmp_path, "3DMatch")
     assert sorted(eig) == [("s", 0, 2), ("s", 1, 3)]  # consecutive fragments are not scored
+    assert sorted(script.constraints(tmp_path, "3DMatch", all_pairs=True)) == [("s", 0, 1), ("s", 0, 2), ("s", 1, 3)]
     rows = script.table(eig, {"m": script.outcomes(results)})
     assert rows[2] == "| e₁ < 0.005 | 1 | 0 |"
     assert rows[-2] == "| e₁ ≥ 0.02 | 1 | 1 |"

@@ -74,3 +74,22 @@ def test_low_overlap_pairs_repeat(dataset):
     assert train.repeat_low_overlap([high, low], 3) == [high, low, low, low]
     with pytest.raises(SystemExit):
         train.repeat_low_overlap([high, low], 0)
+
+
+def test_unconstrained_pairs_are_left_out(dataset, tmp_path):
+    """Pairs below --min-constraint go, the others stay in order; a pair without a row is an error."""
+    pairs = list_pairs(dataset)
+    assert len(pairs) >= 2
+    table = tmp_path / "e1.tsv"
+    rows = ["scene\ti\tj\te1"] + [f"{q.scene}\t{q.ref_id}\t{q.src_id}\t{0.003 if k == 0 else 0.02}"
+                                  for k, q in enumerate(pairs)]
+    table.write_text("\n".join(rows) + "\n")
+    assert train.drop_unconstrained(pairs, [table], 0.005) == pairs[1:]
+    assert train.drop_unconstrained(pairs, [table], 0.0) == pairs
+    run(dataset, tmp_path / "run", "--constraint-tables", str(table))
+    trained = losses(tmp_path / "run")
+    assert len(trained) == 2 * (len(pairs) - 1), "each of the 2 epochs trains only the constrained pairs"
+    assert {r["scene"] for r in trained.values()} == {q.scene for q in pairs[1:]}
+    table.write_text("\n".join(rows[:-1]) + "\n")
+    with pytest.raises(SystemExit, match="no row for"):
+        train.drop_unconstrained(pairs, [table], 0.005)
