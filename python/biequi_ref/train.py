@@ -102,12 +102,13 @@ def drop_unconstrained(pairs, tables, minimum: float):
         with open(path) as f:
             for row in csv.DictReader(f, delimiter="\t"):
                 e1[(row["scene"], int(row["i"]), int(row["j"]))] = float(row["e1"])
-    missing = [q for q in pairs if (q.scene, q.ref_id, q.src_id) not in e1]
+    keys = [(q.scene, q.ref_id, q.src_id) for q in pairs]
+    missing = [k for k in keys if k not in e1]
     if missing:
-        q = missing[0]
-        raise SystemExit(f"--constraint-tables have no row for {q.scene} {q.ref_id}-{q.src_id} "
+        scene, i, j = missing[0]
+        raise SystemExit(f"--constraint-tables have no row for {scene} {i}-{j} "
                          f"({len(missing)} pairs without one; write them with scripts/overlap-constraint --all-pairs)")
-    return [q for q in pairs if e1[(q.scene, q.ref_id, q.src_id)] >= minimum]
+    return [q for q, k in zip(pairs, keys) if e1[k] >= minimum]
 
 
 def main(argv=None):
