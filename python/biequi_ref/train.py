@@ -141,6 +141,9 @@ def main(argv=None):
     p.add_argument("--checkpoint-every", type=int, default=100)
     p.add_argument("--stop-after", type=int, default=0,
                    help="checkpoint and exit after this many steps in this invocation (0: run to the end)")
+    p.add_argument("--stop-at", type=int, default=0,
+                   help="checkpoint and exit when the run reaches this step (0: run to the end); a rerun of the same "
+                        "command resumes and stops at the same step, so a run can be built in legs")
     p.add_argument("--seed", type=int, default=7351)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--device", default="cpu")
@@ -220,6 +223,9 @@ def main(argv=None):
 
     model.train()
     steps_here = 0
+    if args.stop_at and state["step"] >= args.stop_at:
+        print(f"at step {state['step']}, not before --stop-at {args.stop_at}: nothing to do", file=sys.stderr)
+        return
     while state["epoch"] < args.epochs:
         epoch = state["epoch"]
         for group in opt.param_groups:
@@ -260,10 +266,11 @@ def main(argv=None):
             steps_here += 1
             if args.val_every and state["step"] % args.val_every == 0 and state["position"] < len(pairs):
                 evaluate_and_export(epoch, running)
-            if state["step"] % args.checkpoint_every == 0 or steps_here == args.stop_after:
+            stopping = steps_here == args.stop_after or state["step"] == args.stop_at
+            if state["step"] % args.checkpoint_every == 0 or stopping:
                 log.flush()
                 save_checkpoint()
-            if steps_here == args.stop_after:
+            if stopping:
                 print(f"stopped after {steps_here} steps (step {state['step']}); re-run to resume", file=sys.stderr)
                 return
         state["epoch"] = epoch + 1

@@ -51,6 +51,22 @@ def test_resume_is_exact(dataset, tmp_path):
     assert sum('"loss"' in l for l in lines) == 4, "each of the 2 × 2 steps is logged once"
 
 
+def test_stop_at_builds_a_run_in_legs(dataset, tmp_path):
+    """Legs that stop at absolute steps, one of them rerun, end with the weights of one straight run."""
+    run(dataset, tmp_path / "straight")
+    legs = tmp_path / "legs"
+    for stop in ("1", "3", "3"):
+        run(dataset, legs, "--stop-at", stop)
+        assert max(losses(legs)) == int(stop)
+    run(dataset, legs)
+    a = load_file(str(tmp_path / "straight" / "last.safetensors"))
+    b = load_file(str(legs / "last.safetensors"))
+    for k in a:
+        assert np.array_equal(a[k].numpy(), b[k].numpy()), k
+    lines = (legs / "metrics.jsonl").read_text().splitlines()
+    assert sum('"loss"' in l for l in lines) == 4, "the rerun leg trained nothing"
+
+
 def losses(run_dir):
     lines = (run_dir / "metrics.jsonl").read_text().splitlines()
     return {r["step"]: r for r in map(json.loads, lines) if "loss" in r}
