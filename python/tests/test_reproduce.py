@@ -53,10 +53,9 @@ def test_each_leg_starts_from_an_earlier_legs_output(tmp_path):
             reached[run] = stop
             # The trainer writes a snapshot at every validation: every N steps and at each epoch's end (only the
             # meshes run's epoch ends are read, and only they are counted).
-            every = int(f["val_every"])
-            epoch = EPOCH_PAIRS if "lomatch_repeats" not in f else stop + 1
-            written |= {f"{run}/snapshots/step-{s:06d}.safetensors" for s in range(1, stop + 1)
-                        if s % every == 0 or s % epoch == 0}
+            validations = range(int(f["val_every"]), stop + 1, int(f["val_every"]))
+            epoch_ends = range(EPOCH_PAIRS, stop + 1, EPOCH_PAIRS) if "lomatch_repeats" not in f else ()
+            written |= {f"{run}/snapshots/step-{s:06d}.safetensors" for s in (*validations, *epoch_ends)}
         elif "--average" in step:
             inputs = step[step.index("--average") + 1:step.index("--out")]
             assert all(p in written for p in inputs), inputs
