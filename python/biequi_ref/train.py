@@ -130,6 +130,9 @@ def main(argv=None):
                         "(0.0125: the spacing of preprocessed 3DMatch fragments)")
     p.add_argument("--point-limit", type=int, default=6000,
                    help="cap per training cloud: thin further at growing radii (equivariant) until below")
+    p.add_argument("--fragment-cache",
+                   help="directory that keeps the thinned training fragments, one subdirectory per spacing and point "
+                        "limit (default: the run directory); runs on the same --data can share one")
     p.add_argument("--max-pairs", type=int, default=0, help="use only the first N training pairs (0: all)")
     p.add_argument("--lomatch-repeats", type=int, default=1,
                    help="times each 3DLoMatch pair appears per epoch (default 1: every pair once)")
@@ -170,8 +173,9 @@ def main(argv=None):
         raise SystemExit(f"no pairs under {args.data}/benchmarks")
     val_pairs = list_pairs(args.val_data)[:args.val_pairs] if args.val_data else []
     # Thinned fragments are cached on disk under a name that records how they were thinned.
+    fragment_cache = Path(args.fragment_cache).expanduser() if args.fragment_cache else run
     cache = FragmentCache(args.data, args.spacing, args.point_limit,
-                          run / f"fragments-{args.spacing:g}-{args.point_limit}")
+                          fragment_cache / f"fragments-{args.spacing:g}-{args.point_limit}")
     val_cache = (FragmentCache(args.val_data, args.spacing, args.val_point_limit,
                                run / f"val_fragments-{args.spacing:g}-{args.val_point_limit}")
                  if args.val_data else None)

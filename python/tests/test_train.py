@@ -83,6 +83,22 @@ def test_continue_from_snapshot(dataset, tmp_path):
     assert continued[4]["loss"] == pytest.approx(straight[4]["loss"], rel=1e-6)
 
 
+def test_runs_share_a_fragment_cache(dataset, tmp_path):
+    """With --fragment-cache the thinned fragments live there, and a second run reads them without rewriting."""
+    shared = tmp_path / "thinned"
+    run(dataset, tmp_path / "first", "--fragment-cache", str(shared))
+    cached = sorted((shared / "fragments-0.0125-1000").rglob("*.npy"))
+    assert len(cached) == 4, "two fragments in each of the two scenes"
+    written = [f.stat().st_mtime_ns for f in cached]
+    run(dataset, tmp_path / "second", "--fragment-cache", str(shared))
+    assert [f.stat().st_mtime_ns for f in cached] == written
+    assert not list((tmp_path / "second").glob("fragments-*")), "nothing is thinned into the run directory"
+    a = load_file(str(tmp_path / "first" / "last.safetensors"))
+    b = load_file(str(tmp_path / "second" / "last.safetensors"))
+    for k in a:
+        assert np.array_equal(a[k].numpy(), b[k].numpy()), k
+
+
 def test_low_overlap_pairs_repeat(dataset):
     high, low = list_pairs(dataset)
     low = dataclasses.replace(low, benchmark="3DLoMatch")
