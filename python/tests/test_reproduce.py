@@ -36,7 +36,9 @@ def test_chain_ends_at_the_shipped_file(tmp_path):
     assert int(last["stop_at"]) == shipped["step"]
     for name in ("lr", "val_every", "lomatch_repeats", "threads", "epochs", "checkpoint_every"):
         assert float(last[name]) == float(shipped["args"][name]), name
-    assert steps[-1][0] == "cp" and steps[-1][1].endswith(f"step-{shipped['step']:06d}.safetensors")
+    copy, compare = steps[-2:]
+    assert copy[0] == "cp" and copy[1].endswith(f"step-{shipped['step']:06d}.safetensors")
+    assert compare[1:] == ["scripts/compare-runs", "weights", "models/biequi-small.safetensors", copy[2]]
 
 
 def test_each_leg_starts_from_an_earlier_legs_output(tmp_path):
@@ -60,5 +62,8 @@ def test_each_leg_starts_from_an_earlier_legs_output(tmp_path):
             inputs = step[step.index("--average") + 1:step.index("--out")]
             assert all(p in written for p in inputs), inputs
             written.add(step[step.index("--out") + 1])
+        elif step[0] == "cp":
+            assert step[1] in written
+            written.add(step[2])
         else:
-            assert step[0] == "cp" and step[1] in written
+            assert "scripts/compare-runs" in step and step[-1] in written
