@@ -92,6 +92,14 @@ def repeat_low_overlap(pairs, repeats: int):
     return pairs + [p for p in pairs if p.benchmark == "3DLoMatch"] * (repeats - 1)
 
 
+def extra_dataset(spec: str):
+    """`ROOT` or `ROOT:REPEATS` of --extra-data: the root and how often each of its pairs appears per epoch."""
+    root, _, repeats = spec.rpartition(":") if ":" in spec else (spec, "", "1")
+    if not repeats.isdigit() or int(repeats) < 1:
+        raise SystemExit(f"--extra-data {spec}: REPEATS must be a positive integer")
+    return Path(root).expanduser(), int(repeats)
+
+
 def drop_unconstrained(pairs, tables, minimum: float):
     """The training pairs without those whose ground-truth overlap leaves a motion free: e₁ (the smallest
     eigenvalue of `biequi_ref.metrics.overlap_constraint`, read from `scripts/overlap-constraint --all-pairs
@@ -114,6 +122,9 @@ def drop_unconstrained(pairs, tables, minimum: float):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="training dataset root (3DMatch layout)")
+    p.add_argument("--extra-data", nargs="+", default=[], metavar="ROOT[:REPEATS]",
+                   help="more training roots mixed in (e.g. real fragments of biequi_ref.tum), each pair listed "
+                        "REPEATS times per epoch (default 1); their scene names must differ from --data's")
     p.add_argument("--val-data", help="validation dataset root (3DMatch layout)")
     p.add_argument("--val-pairs", type=int, default=24, help="validation pairs evaluated each epoch")
     p.add_argument("--val-every", type=int, default=0,
@@ -168,14 +179,27 @@ def main(argv=None):
         listed = len(pairs)
         pairs = drop_unconstrained(pairs, args.constraint_tables, args.min_constraint)
         print(f"left out {listed - len(pairs)} of {listed} pairs with e1 < {args.min_constraint:g}", file=sys.stderr)
+    extras = [extra_dataset(spec) for spec in args.extra_data]
+    for root, repeats in extras:
+        extra = list_pairs(root)
+        if not extra:
+            raise SystemExit(f"no pairs under {root}/benchmarks")
+        pairs += extra * repeats
     pairs = repeat_low_overlap(pairs, args.lomatch_repeats)
     if not pairs:
         raise SystemExit(f"no pairs under {args.data}/benchmarks")
     val_pairs = list_pairs(args.val_data)[:args.val_pairs] if args.val_data else []
     # Thinned fragments are cached on disk under a name that records how they were thinned.
     fragment_cache = Path(args.fragment_cache).expanduser() if args.fragment_cache else run
-    cache = FragmentCache(args.data, args.spacing, args.point_limit,
-                          fragment_cache / f"fragments-{args.spacing:g}-{args.point_limit}")
+    thinned = f"fragments-{args.spacing:g}-{args.point_limit}"
+    main_cache = FragmentCache(args.data, args.spacing, args.point_limit, fragment_cache / thinned)
+    caches = {}  # scene -> the cache of the root that holds it
+    for root, _ in extras:
+        extra_cache = FragmentCache(root, args.spacing, args.point_limit, run / f"extra-{root.name}" / thinned)
+        for scene in sorted({q.scene for q in list_pairs(root)}):
+            if (Path(args.data) / "fragments" / scene).exists() or scene in caches:
+                raise SystemExit(f"--extra-data {root}: scene {scene} is also in another training root")
+            caches[scene] = extra_cache
     val_cache = (FragmentCache(args.val_data, args.spacing, args.val_point_limit,
                                run / f"val_fragments-{args.spacing:g}-{args.val_point_limit}")
                  if args.val_data else None)
@@ -245,7 +269,7 @@ def main(argv=None):
                 for k in (pair.ref_id, pair.src_id):
                     key = (pair.scene, k)
                     if key not in geometry_cache:
-                        geometry_cache[key] = model.prepare(cache.get(pair.scene, k))
+                        geometry_cache[key] = model.prepare(caches.get(pair.scene, main_cache).get(pair.scene, k))
                     geoms.append(geometry_cache[key])
             except GeometryError as e:
                 print(f"skipping {pair.scene} {pair.ref_id}-{pair.src_id}: {e}", file=sys.stderr)

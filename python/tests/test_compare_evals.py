@@ -45,10 +45,38 @@ def test_a_set_lower_within_its_noise_passes(script):
 
 def test_fewer_pairs_fail(script):
     row = script.compare(report(BASE), shifted([0.01, 0.01, 0.01], [0.002, 0.002], rr_first=0.5))
-    assert row["reasons"] == ["pairs 8 < 10"]
+    assert row["reasons"] == ["synthetic pairs 8 < 10"]
 
 
 def test_reports_of_different_scenes_are_refused(script):
     other = report({"a": BASE["a"][:2], "b": BASE["b"]})
     with pytest.raises(ValueError, match="different scenes"):
         script.compare(report(BASE), other)
+
+
+REAL = {"real val 3DMatch": [(0.5, 4, 0.20), (0.5, 4, 0.10)], "real val 3DLoMatch": [(0.25, 4, 0.05), (0.5, 4, 0.04)]}
+
+
+def with_real(synthetic, real_rr_first=0.5):
+    """A report of `synthetic` plus the real validation sets, the first real scene at the given recall."""
+    out = dict(synthetic["sets"])
+    rows = dict(REAL)
+    rows["real val 3DMatch"] = [(real_rr_first, 4, 0.20), rows["real val 3DMatch"][1]]
+    out.update(report(rows)["sets"])
+    return {"sets": out}
+
+
+def test_more_real_pairs_pass_despite_a_lower_synthetic_set(script):
+    row = script.compare(with_real(report(BASE)), with_real(shifted([0.05, 0.05, 0.05], [-0.004, -0.006]), 0.75))
+    assert row["passes"] and row["real"] == 3 + 2 + 1 + 2
+
+
+def test_fewer_real_pairs_fail_despite_a_better_synthetic_split(script):
+    row = script.compare(with_real(report(BASE)), with_real(shifted([0.01, 0.01, 0.01], [0.002, 0.002]), 0.25))
+    assert row["reasons"] == ["real pairs 6 < 7"]
+
+
+def test_equal_real_pairs_fall_back_to_the_synthetic_rule(script):
+    passing = script.compare(with_real(report(BASE)), with_real(shifted([0.01, 0.01, 0.01], [0.002, 0.002])))
+    failing = script.compare(with_real(report(BASE)), with_real(shifted([0.05, 0.05, 0.05], [-0.004, -0.006])))
+    assert passing["passes"] and failing["reasons"] == ["b: more than one standard error lower"]

@@ -125,3 +125,25 @@ def test_unconstrained_pairs_are_left_out(dataset, tmp_path):
     table.write_text("\n".join(rows[:-1]) + "\n")
     with pytest.raises(SystemExit, match="no row for"):
         train.drop_unconstrained(pairs, [table], 0.005)
+
+
+def test_extra_data_is_mixed_in_with_its_repeats(dataset, tmp_path):
+    """--extra-data ROOT:2 lists each pair of ROOT twice per epoch, reads its fragments from ROOT and thins them in
+    the run directory; a scene name found in two roots is refused."""
+    extra = tmp_path / "extra"
+    (extra / "fragments" / "real0").mkdir(parents=True)
+    (extra / "benchmarks" / "3DLoMatch" / "real0").mkdir(parents=True)
+    ref, src, t = overlapping_pair(seed=30, n_points=1200)
+    write_ply(extra / "fragments" / "real0" / "cloud_bin_0.ply", ref)
+    write_ply(extra / "fragments" / "real0" / "cloud_bin_1.ply", src)
+    rows = "\n".join("\t".join(f"{v:.12e}" for v in r) for r in t)
+    (extra / "benchmarks" / "3DLoMatch" / "real0" / "gt.log").write_text(f"0\t1\t2\n{rows}\n")
+    run(dataset, tmp_path / "mixed", "--epochs", "1", "--extra-data", f"{extra}:2")
+    scenes = [json.loads(l)["scene"] for l in (tmp_path / "mixed" / "metrics.jsonl").read_text().splitlines()
+              if '"loss"' in l]
+    assert sorted(scenes) == ["real0", "real0", "scene0", "scene1"]
+    assert (tmp_path / "mixed" / "extra-extra" / "fragments-0.0125-1000" / "real0" / "0.npy").exists()
+    with pytest.raises(SystemExit, match="also in another training root"):
+        run(dataset, tmp_path / "clash", "--extra-data", str(dataset))
+    with pytest.raises(SystemExit, match="REPEATS"):
+        run(dataset, tmp_path / "bad", "--extra-data", f"{extra}:0")

@@ -155,6 +155,8 @@ pub struct Outcome {
     pub rte: f64,
     pub inlier_ratio: f64,
     pub num_correspondences: usize,
+    /// Correspondences within the inlier radius under the ground truth.
+    pub true_correspondences: usize,
     pub seconds: f64,
     pub status: String,
 }
@@ -172,7 +174,16 @@ pub struct Summary {
     pub robust_rr: Option<f64>,
     pub mean_ir: Option<f64>,
     pub robust_ir: Option<f64>,
+    /// Median over the pairs (canonical pose) of the correspondences within the inlier radius under the ground
+    /// truth: what limits recall on low overlap.
+    pub median_true_correspondences: Option<f64>,
     pub seconds_per_registration: f64,
+}
+
+fn median(mut v: Vec<usize>) -> Option<f64> {
+    v.sort_unstable();
+    let n = v.len();
+    (n > 0).then(|| (v[(n - 1) / 2] + v[n / 2]) as f64 / 2.0)
 }
 
 fn mean(v: impl IntoIterator<Item = f64>) -> Option<f64> {
@@ -203,12 +214,13 @@ pub fn summarise(scene: &str, outcomes: &[Vec<Outcome>]) -> Summary {
         robust_rr: over(&|p| p.iter().all(|o| o.success) as u8 as f64),
         mean_ir: over(&|p| mean(p.iter().map(|o| o.inlier_ratio)).unwrap_or(0.0)),
         robust_ir: over(&|p| p.iter().map(|o| o.inlier_ratio).fold(f64::INFINITY, f64::min)),
+        median_true_correspondences: median(canon.iter().map(|o| o.true_correspondences).collect()),
         seconds_per_registration: mean(outcomes.iter().flatten().map(|o| o.seconds)).unwrap_or(0.0),
     }
 }
 
-/// The mean over scenes (the official averaging).
-pub fn overall(scenes: &[Summary]) -> Summary {
+/// The mean over scenes (the official averaging); the median true correspondences over every pair, `true_counts`.
+pub fn overall(scenes: &[Summary], true_counts: Vec<usize>) -> Summary {
     let m = |f: &dyn Fn(&Summary) -> Option<f64>| mean(scenes.iter().filter_map(f));
     Summary {
         scene: "overall (mean over scenes)".into(),
@@ -221,6 +233,7 @@ pub fn overall(scenes: &[Summary]) -> Summary {
         robust_rr: m(&|s| s.robust_rr),
         mean_ir: m(&|s| s.mean_ir),
         robust_ir: m(&|s| s.robust_ir),
+        median_true_correspondences: median(true_counts),
         seconds_per_registration: m(&|s| Some(s.seconds_per_registration)).unwrap_or(0.0),
     }
 }
@@ -428,7 +441,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             let mut w = std::io::BufWriter::new(
                 std::fs::File::create(f).map_err(|e| input_error(format!("{}: {e}", f.display())))?,
             );
-            writeln!(w, "benchmark,scene,reference,source,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,seconds,status")?;
+            writeln!(w, "benchmark,scene,reference,source,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,true_correspondences,seconds,status")?;
             Some(w)
         }
         None => None,
@@ -438,6 +451,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         ProgressStyle::with_template("{bar:30} {pos}/{len} registrations {msg} [{elapsed_precise} < {eta}]").unwrap(),
     );
     let mut summaries = Vec::new();
+    let mut true_counts = Vec::new();
     for (scene, pairs) in &per_scene {
         if pairs.is_empty() {
             continue;
@@ -481,6 +495,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                             rte: metrics::rte(&pair.gt, &est),
                             inlier_ratio: ir,
                             num_correspondences: r.correspondences.len(),
+                            true_correspondences: (ir * r.correspondences.len() as f64).round() as usize,
                             seconds: r.timings.total,
                             status: "ok".into(),
                         }
@@ -492,6 +507,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         rte: f64::NAN,
                         inlier_ratio: 0.0,
                         num_correspondences: 0,
+                        true_correspondences: 0,
                         seconds: 0.0,
                         status: e.to_string(),
                     },
@@ -504,7 +520,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                 if let Some(w) = csv.as_mut() {
                     writeln!(
                         w,
-                        "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{:.4},{}",
+                        "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{},{:.4},{}",
                         benchmark,
                         csv_field(scene),
                         csv_field(&pair.reference),
@@ -521,6 +537,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         o.rte,
                         o.inlier_ratio,
                         o.num_correspondences,
+                        o.true_correspondences,
                         o.seconds,
                         csv_field(&o.status)
                     )?;
@@ -530,13 +547,14 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             }
             outcomes.push(row);
         }
+        true_counts.extend(outcomes.iter().map(|o| o[0].true_correspondences));
         summaries.push(summarise(scene, &outcomes));
     }
     pb.finish_and_clear();
     if let Some(mut w) = csv {
         w.flush()?;
     }
-    let all = overall(&summaries);
+    let all = overall(&summaries, true_counts);
     if a.json {
         let j = serde_json::json!({
             "benchmark": benchmark, "weights": label, "poses": a.poses, "rmse_threshold": rmse,
@@ -552,8 +570,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     );
     let rot = a.poses > 1;
     let mut head = format!(
-        "{:<28} {:>6} {:>7} {:>8} {:>8} {:>7}",
-        "scene", "pairs", "RR %", "RRE °", "RTE", "IR %"
+        "{:<28} {:>6} {:>7} {:>8} {:>8} {:>7} {:>7}",
+        "scene", "pairs", "RR %", "RRE °", "RTE", "IR %", "true"
     );
     if rot {
         head += &format!(
@@ -565,13 +583,14 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     println!("{head}");
     for s in summaries.iter().chain(std::iter::once(&all)) {
         let mut line = format!(
-            "{:<28} {:>6} {:>7} {:>8} {:>8} {:>7}",
+            "{:<28} {:>6} {:>7} {:>8} {:>8} {:>7} {:>7}",
             s.scene,
             s.pairs,
             fmt_pct(Some(s.rr)),
             fmt_num(s.rre_deg, 2),
             fmt_num(s.rte, 3),
-            fmt_pct(Some(s.inlier_ratio))
+            fmt_pct(Some(s.inlier_ratio)),
+            fmt_num(s.median_true_correspondences, 0)
         );
         if rot {
             line += &format!(
@@ -603,6 +622,7 @@ mod tests {
             rte: 0.1,
             inlier_ratio: ir,
             num_correspondences: 10,
+            true_correspondences: (10.0 * ir) as usize,
             seconds: 1.0,
             status: "ok".into(),
         }
@@ -645,8 +665,10 @@ mod tests {
         assert!((s.inlier_ratio - 0.4).abs() < 1e-12);
         let t = summarise("t", &[vec![o(false, 0.0)]]);
         assert_eq!((t.rr, t.rre_deg, t.mean_rr), (0.0, None, None));
-        let all = overall(&[s, t]);
+        assert_eq!(s.median_true_correspondences, Some(4.0));
+        let all = overall(&[s, t], vec![5, 3, 0]);
         assert_eq!((all.rr, all.rre_deg, all.pairs), (0.5, Some(1.0), 3));
+        assert_eq!(all.median_true_correspondences, Some(3.0));
     }
 
     #[test]

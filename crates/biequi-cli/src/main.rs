@@ -53,6 +53,10 @@ pub struct ModelArgs {
     /// 0.3 for outdoor LiDAR.
     #[arg(long, value_name = "M")]
     pub voxel_size: Option<f64>,
+    /// Coarse superpoint matches whose patches are matched point to point (default: the weight file's
+    /// `num_correspondences`; `biequi config` prints it).
+    #[arg(long, value_name = "K")]
+    pub num_correspondences: Option<usize>,
     /// Thin each cloud to at most N points, as the training data were (0: use every point; default:
     /// 6000, the training cap of biequi-small).
     #[arg(long, value_name = "N")]

@@ -203,7 +203,7 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
         cfg.voxel_size
     );
     println!(
-        "num_correspondences = {:<9} # coarse top-K superpoint pairs",
+        "num_correspondences = {:<9} # coarse top-K superpoint pairs (--num-correspondences)",
         cfg.num_correspondences
     );
     println!(

@@ -64,6 +64,9 @@ pub fn options(m: &ModelArgs) -> RegisterOptions {
     if let Some(v) = m.voxel_size {
         o = o.with_voxel_size(v);
     }
+    if let Some(k) = m.num_correspondences {
+        o = o.with_num_correspondences(k);
+    }
     if let Some(n) = m.max_points {
         o = o.with_max_points(n);
     }
