@@ -78,20 +78,16 @@ def back_project(depth: np.ndarray, cam: Camera, stride: int, near: float, far: 
 def fuse(clouds: Sequence[np.ndarray], voxel: float, min_views: int) -> np.ndarray:
     """Voxel voting over clouds already in one frame: the mean point of every `voxel` cube seen by at least
     `min_views` of the clouds, in cube order (deterministic)."""
-    keys, points, views = [], [], []
-    for view, pts in enumerate(clouds):
-        k = np.floor(pts / voxel).astype(np.int64)
-        keys.append(k)
-        points.append(pts)
-        views.append(np.full(len(pts), view))
-    keys, points, views = np.concatenate(keys), np.concatenate(points), np.concatenate(views)
-    cubes, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    count = np.bincount(inverse, minlength=len(cubes))
+    points = np.concatenate(clouds)
+    cells = np.floor(points / voxel).astype(np.int64)
+    cells -= cells.min(0)
+    dims = cells.max(0) + 1
+    key = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]  # one integer per cube: a fast sort
+    cubes, inverse, count = np.unique(key, return_inverse=True, return_counts=True)
     sums = np.stack([np.bincount(inverse, points[:, c], minlength=len(cubes)) for c in range(3)], 1)
-    seen = np.unique(np.stack([inverse, views], 1), axis=0)[:, 0]
-    distinct_views = np.bincount(seen, minlength=len(cubes))
-    keep = distinct_views >= min_views
+    bounds = np.cumsum([0] + [len(c) for c in clouds])
+    per_view = np.concatenate([np.unique(inverse[a:b]) for a, b in zip(bounds[:-1], bounds[1:])])
+    keep = np.bincount(per_view, minlength=len(cubes)) >= min_views
     return sums[keep] / count[keep, None]
 
 

@@ -125,3 +125,18 @@ def test_average_refuses_files_of_different_configs(saved, tmp_path):
         average_snapshots([saved[1], other])
     with pytest.raises(WeightsError, match="no weight files"):
         average_snapshots([])
+
+
+def test_retune_sets_inference_keys_and_keeps_tensors_and_metadata(saved, tmp_path):
+    _, path = saved
+    out = tmp_path / "retuned.safetensors"
+    export.main(["--retune", str(path), "num_correspondences=64", "--out", str(out)])
+    before, after = read_metadata(path), read_metadata(out)
+    assert json.loads(after["config"]) == {**json.loads(before["config"]), "num_correspondences": 64}
+    assert json.loads(after["retuned"]) == {"num_correspondences": 64}
+    unchanged = lambda meta: {k: v for k, v in meta.items() if k not in ("config", "retuned")}
+    assert unchanged(after) == unchanged(before)
+    a, b = load_file(str(path)), load_file(str(out))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(SystemExit, match="not an inference key"):
+        export.main(["--retune", str(path), "d_model=8", "--out", str(tmp_path / "bad.safetensors")])

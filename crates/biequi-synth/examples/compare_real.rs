@@ -1,6 +1,6 @@
 //! Synthetic versus real 3DMatch fragments, side by side.
 //!
-//! `cargo run -p biequi-synth --release --example compare_real [-- N_SCENES]`
+//! `cargo run -p biequi-synth --release --example compare_real [-- N_SCENES [DIR ...]]`
 //!
 //! Reads the real fragments from `$BIEQUI_DATA/3dmatch` (default: `../shared/data/3dmatch` next to the
 //! repository) and generates `N_SCENES` (default 3) test-split scenes with the default configuration,
@@ -8,6 +8,8 @@
 //! also procedural rooms with catalogue meshes and whole furnished rooms.
 //! Prints the mean (min–max) of each statistic of [`biequi_synth::stats::cloud_stats`] over the fragments,
 //! for the synthetic fragments as written (6 mm) and thinned to 1.2 cm like the real preprocessed ones.
+//! Each DIR (a 3DMatch-layout root, e.g. `../shared/data/3dmatch-val` or the TUM fragments of
+//! `python -m biequi_ref.tum`) adds a row over all its fragments and a line on its pairs' overlaps.
 //! Also checks which frame the real gt.info's points are expressed in.
 
 use biequi_synth::stats::{cloud_stats, CloudStats};
@@ -43,6 +45,7 @@ fn summary(name: &str, s: &[CloudStats]) {
 
 fn main() {
     let n_scenes: u64 = std::env::args().nth(1).map_or(3, |s| s.parse().expect("N_SCENES"));
+    let roots: Vec<PathBuf> = std::env::args().skip(2).map(PathBuf::from).collect();
     let dir = data_dir();
     let frag_dir = dir.join("fragments/7-scenes-redkitchen");
     println!("| fragments                        |   n | points              | mean NN spacing (mm) | on large planes (%) | extent (m)        | roughness (mm)   |");
@@ -59,6 +62,20 @@ fn main() {
         summary("real 3DMatch (redkitchen)", &st);
     } else {
         println!("(real fragments not found at {}: skipped)", frag_dir.display());
+    }
+    let mut overlaps = Vec::new();
+    for root in &roots {
+        let mut st = Vec::new();
+        for scene in sorted_dirs(&root.join("fragments")) {
+            for f in std::fs::read_dir(&scene).expect("fragment folder").flatten() {
+                let points = biequi_io::read_point_cloud(f.path()).expect("fragment");
+                st.push(cloud_stats(
+                    &points.iter().map(|p| p.map(|c| c as f32)).collect::<Vec<_>>(),
+                ));
+            }
+        }
+        summary(&root.file_name().unwrap().to_string_lossy(), &st);
+        overlaps.push((root, gt_overlaps(root)));
     }
     // Mesh library (BIEQUI_ASSETS, default ../shared/assets): adds rows for procedural rooms with
     // catalogue meshes and for the whole furnished rooms.
@@ -103,6 +120,17 @@ fn main() {
         summary(&format!("{label}, 6 mm ({n_scenes} scenes)"), &raw);
         summary(&format!("{label}, thinned to 1.2 cm"), &thin);
         counts.push((label, pairs));
+    }
+    for (root, (hi, lo)) in overlaps {
+        let median = |v: &[f64]| if v.is_empty() { f64::NAN } else { v[v.len() / 2] };
+        println!(
+            "{}: {} 3DMatch pairs (median overlap {:.2}) + {} 3DLoMatch pairs (median {:.2})",
+            root.display(),
+            hi.len(),
+            median(&hi),
+            lo.len(),
+            median(&lo)
+        );
     }
     for (label, pairs) in counts {
         println!(
@@ -149,4 +177,42 @@ fn main() {
             );
         }
     }
+}
+
+fn sorted_dirs(d: &std::path::Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(d)
+        .map(|r| r.flatten().map(|e| e.path()).filter(|p| p.is_dir()).collect())
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// The sorted overlaps (from `gt_overlap.log`: `i,j,overlap`) of the pairs each scene's `gt.log` lists, per
+/// benchmark.
+fn gt_overlaps(root: &std::path::Path) -> (Vec<f64>, Vec<f64>) {
+    let read = |bench: &str| {
+        let mut v = Vec::new();
+        for d in sorted_dirs(&root.join("benchmarks").join(bench)) {
+            let (Ok(log), Ok(ov)) = (
+                std::fs::read_to_string(d.join("gt.log")),
+                std::fs::read_to_string(d.join("gt_overlap.log")),
+            ) else {
+                continue;
+            };
+            let ij = |l: &str| {
+                let w: Vec<&str> = l.split([',', ' ', '\t']).filter(|w| !w.is_empty()).collect();
+                (w.len() == 3).then(|| (w[0].to_string(), w[1].to_string(), w[2].to_string()))
+            };
+            let overlap: std::collections::HashMap<(String, String), f64> = ov
+                .lines()
+                .filter_map(ij)
+                .filter_map(|(i, j, o)| Some(((i, j), o.parse().ok()?)))
+                .collect();
+            let listed = log.lines().step_by(5).filter_map(ij);
+            v.extend(listed.filter_map(|(i, j, _)| overlap.get(&(i, j)).copied()));
+        }
+        v.sort_by(f64::total_cmp);
+        v
+    };
+    (read("3DMatch"), read("3DLoMatch"))
 }
