@@ -25,6 +25,9 @@ fn data_dir() -> PathBuf {
 }
 
 fn summary(name: &str, s: &[CloudStats]) {
+    if s.is_empty() {
+        return;
+    }
     let col = |f: &dyn Fn(&CloudStats) -> f64| {
         let v: Vec<f64> = s.iter().map(f).collect();
         let mean = v.iter().sum::<f64>() / v.len() as f64;
@@ -132,7 +135,7 @@ fn main() {
             median(&lo)
         );
     }
-    for (label, pairs) in counts {
+    for (label, pairs) in counts.iter().filter(|_| n_scenes > 0) {
         println!(
             "{label}: {} 3DMatch + {} 3DLoMatch pairs in {n_scenes} scenes",
             pairs.0, pairs.1
