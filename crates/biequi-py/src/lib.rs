@@ -1,9 +1,11 @@
 //! `biequi._biequi`: the native half of the `biequi` Python package (the typed facade is
 //! `python/biequi/__init__.py`; call that, not this).
 //!
-//! - Inputs: (N, 3) float64 arrays are borrowed without copying when C-contiguous; float32 or strided
-//!   arrays are converted once. Anything else raises `biequi.InputError` (a `ValueError`) naming the
-//!   shape and dtype it got.
+//! - Inputs: C-contiguous, aligned, native-endian (N, 3) float64 arrays are borrowed without copying;
+//!   float32 ones are widened once. The facade (`biequi._points`) brings every other array-like into one
+//!   of these forms with numpy, whose failures are Python exceptions (a huge strided or broadcast array
+//!   copied here would abort on allocation failure instead); anything else raises `biequi.InputError`
+//!   naming the shape and dtype it got.
 //! - The GIL is released while Rust works (`Python::detach`), so other Python threads run meanwhile.
 //! - Fork safety: each `Registrar` owns its rayon pool, tagged with the process id that built it. In a
 //!   forked child (multiprocessing, data loaders) the pool's worker threads do not exist, so the first
@@ -20,7 +22,7 @@ use std::sync::{Arc, Mutex};
 use biequi_core::{Error as CoreError, RegisterOptions, Registrar};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
-use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyValueError};
+use pyo3::exceptions::{PyFileNotFoundError, PyMemoryError, PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyType};
 
@@ -88,7 +90,7 @@ fn detached<T: Send>(py: Python<'_>, f: impl FnOnce() -> T + Send) -> PyResult<T
     })
 }
 
-/// An input cloud: a borrowed C-contiguous float64 array, or a converted copy.
+/// An input cloud: a borrowed float64 array, or a widened float32 copy.
 enum Input<'py> {
     Borrowed(numpy::PyReadonlyArray2<'py, f64>),
     Owned(Vec<[f64; 3]>),
@@ -103,52 +105,40 @@ impl Input<'_> {
     }
 }
 
-/// View or convert an (N, 3) float array; `name` is used in the error message.
+/// Borrow or widen an (N, 3) float64/float32 array that is C-contiguous and aligned (slices of other
+/// memory would be undefined behaviour); `name` is used in the error message.
 fn input<'py>(py: Python<'py>, obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Input<'py>> {
-    let describe = || -> String {
-        match obj.cast::<PyUntypedArray>() {
-            Ok(a) => format!("shape {} dtype {}", shape_str(&a.shape()), a.dtype()),
-            Err(_) => format!(
-                "an object of type {}",
-                obj.get_type().name().map(|n| n.to_string()).unwrap_or_default()
-            ),
-        }
+    let bad = |problem: String| raise(py, "InputError", format!("{name} must be {problem}"));
+    let Ok(a) = obj.cast::<PyUntypedArray>() else {
+        let ty = obj.get_type().name().map(|n| n.to_string()).unwrap_or_default();
+        return Err(bad(format!("an (N, 3) numpy array, got an object of type {ty}")));
     };
-    let bad = || {
-        raise(
-            py,
-            "InputError",
-            format!("{name} must be an (N, 3) float32 or float64 array, got {}", describe()),
-        )
-    };
-    let shape_ok = obj
-        .cast::<PyUntypedArray>()
-        .map(|a| a.ndim() == 2 && a.shape()[1] == 3)
-        .unwrap_or(false);
-    if !shape_ok {
-        return Err(bad());
+    let got = format!("shape {} dtype {}", shape_str(&a.shape()), a.dtype());
+    if !(a.ndim() == 2 && a.shape()[1] == 3) {
+        return Err(bad(format!("an (N, 3) array, got {got}")));
+    }
+    if !(a.is_c_contiguous() && a.is_aligned()) {
+        return Err(bad(format!("C-contiguous and aligned, got {got}")));
     }
     if let Ok(a) = obj.cast::<PyArray2<f64>>() {
-        let ro = a.readonly();
-        // `as_slice` also accepts Fortran order, whose memory is not row-major: check C order.
-        if a.is_c_contiguous() && ro.as_slice().is_ok() {
-            return Ok(Input::Borrowed(ro));
-        }
-        return Ok(Input::Owned(
-            ro.as_array().rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect(),
-        ));
+        return Ok(Input::Borrowed(a.readonly()));
     }
     if let Ok(a) = obj.cast::<PyArray2<f32>>() {
         let ro = a.readonly();
-        return Ok(Input::Owned(
-            ro.as_array()
-                .rows()
-                .into_iter()
-                .map(|r| [r[0] as f64, r[1] as f64, r[2] as f64])
-                .collect(),
-        ));
+        let flat = ro.as_slice().expect("checked C-contiguous");
+        let mut points = Vec::new();
+        points
+            .try_reserve_exact(flat.len() / 3)
+            .map_err(|_| PyMemoryError::new_err(format!("{name}: no memory to widen {got} to float64")))?;
+        points.extend(
+            flat.as_chunks::<3>()
+                .0
+                .iter()
+                .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]),
+        );
+        return Ok(Input::Owned(points));
     }
-    Err(bad())
+    Err(bad(format!("native-endian float32 or float64, got {got}")))
 }
 
 /// A shape as Python prints it: `(5, 2)`, `(6,)`.
@@ -166,6 +156,9 @@ struct PyRegistrar {
     opts: RegisterOptions,
     threads: usize,
     weights: String,
+    /// The safetensors bytes it was loaded from, kept for pickling (`None`: the embedded model, which a
+    /// pickle names instead of carrying).
+    weight_bytes: Option<Vec<u8>>,
     /// (pid that built it, pool).
     pool: Mutex<Option<(u32, Arc<rayon::ThreadPool>)>>,
 }
@@ -202,12 +195,12 @@ impl PyRegistrar {
         py: Python<'_>,
         weights: Option<&Bound<'_, PyAny>>,
         voxel_size: Option<f64>,
-        threads: Option<usize>,
-        max_points: Option<usize>,
-        refine_iterations: Option<usize>,
-        verify_hypotheses: Option<usize>,
-        num_correspondences: Option<usize>,
-        sinkhorn_iterations: Option<usize>,
+        threads: Option<i64>,
+        max_points: Option<i64>,
+        refine_iterations: Option<i64>,
+        verify_hypotheses: Option<i64>,
+        num_correspondences: Option<i64>,
+        sinkhorn_iterations: Option<i64>,
         acceptance_radius: Option<f64>,
     ) -> PyResult<Self> {
         let positive = |name: &str, v: Option<f64>| match v {
@@ -220,16 +213,21 @@ impl PyRegistrar {
         };
         positive("voxel_size", voxel_size)?;
         positive("acceptance_radius", acceptance_radius)?;
-        if threads == Some(0) {
-            return Err(raise(py, "InputError", "threads must be at least 1, got 0".into()));
-        }
-        if num_correspondences == Some(0) {
-            return Err(raise(
+        // Counts arrive as i64 so that a negative one is an InputError naming it, not an OverflowError.
+        let count = |name: &str, v: Option<i64>, least: i64| match v {
+            Some(n) if n < least => Err(raise(
                 py,
                 "InputError",
-                "num_correspondences must be at least 1, got 0".into(),
-            ));
-        }
+                format!("{name} must be at least {least}, got {n}"),
+            )),
+            v => Ok(v.map(|n| n as usize)),
+        };
+        let threads = count("threads", threads, 1)?;
+        let max_points = count("max_points", max_points, 0)?;
+        let refine_iterations = count("refine_iterations", refine_iterations, 0)?;
+        let verify_hypotheses = count("verify_hypotheses", verify_hypotheses, 0)?;
+        let num_correspondences = count("num_correspondences", num_correspondences, 1)?;
+        let sinkhorn_iterations = count("sinkhorn_iterations", sinkhorn_iterations, 0)?;
         let (bytes, label): (Cow<'_, [u8]>, String) = match weights {
             None => {
                 let (name, b) = EMBEDDED.ok_or_else(|| {
@@ -274,6 +272,10 @@ impl PyRegistrar {
             opts,
             threads,
             weights: label,
+            weight_bytes: match bytes {
+                Cow::Borrowed(_) => None,
+                Cow::Owned(b) => Some(b),
+            },
             pool: Mutex::new(None),
         })
     }
@@ -353,6 +355,12 @@ impl PyRegistrar {
         self.weights.clone()
     }
 
+    /// The safetensors bytes of a model loaded from a file or bytes; None for the embedded model.
+    #[getter]
+    fn weight_bytes<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyBytes>> {
+        self.weight_bytes.as_deref().map(|b| PyBytes::new(py, b))
+    }
+
     /// The voxel size option (None: the model's).
     #[getter]
     fn voxel_size(&self) -> Option<f64> {
@@ -379,6 +387,9 @@ fn embedded_weights() -> Option<&'static str> {
 #[pymodule]
 fn _biequi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("VERIFY_HYPOTHESES", biequi_core::VERIFY_HYPOTHESES)?;
+    m.add("REFINE_ITERATIONS", biequi_core::REFINE_ITERATIONS)?;
+    m.add("TRAINING_POINT_LIMIT", biequi_core::TRAINING_POINT_LIMIT)?;
     m.add_class::<PyRegistrar>()?;
     m.add_function(wrap_pyfunction!(read_point_cloud, m)?)?;
     m.add_function(wrap_pyfunction!(embedded_weights, m)?)?;

@@ -29,6 +29,37 @@ def read_safetensors(path: Path) -> dict:
     return out
 
 
+def rigid(seed: int, scale: float = 3.0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:
+        q[:, 0] = -q[:, 0]
+    t = np.eye(4)
+    t[:3, :3] = q
+    t[:3, 3] = rng.normal(size=3) * scale
+    return t
+
+
+def apply(t: np.ndarray, p: np.ndarray) -> np.ndarray:
+    return p @ t[:3, :3].T + t[:3, 3]
+
+
+def moved_pairs(golden: dict, n: int) -> list:
+    """The golden pair under n different pairs of rigid motions: n inputs with n different answers."""
+    x, y = golden["ref.points"], golden["src.points"]
+    return [(apply(rigid(2 * i + 1), x), apply(rigid(2 * i + 2), y)) for i in range(n)]
+
+
+def assert_same_result(got, want) -> None:
+    """Bitwise-equal registrations (every array, not only the transform)."""
+    np.testing.assert_array_equal(got.transform, want.transform)
+    np.testing.assert_array_equal(got.correspondences, want.correspondences)
+    np.testing.assert_array_equal(got.scores, want.scores)
+    np.testing.assert_array_equal(got.inliers, want.inliers)
+    assert got.inlier_ratio == want.inlier_ratio and got.num_superpoints == want.num_superpoints
+
+
 @pytest.fixture(scope="session")
 def golden() -> dict:
     return read_safetensors(GOLDEN / "golden.safetensors")

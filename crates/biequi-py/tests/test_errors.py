@@ -1,4 +1,5 @@
-"""Bad input raises typed exceptions (ValueError subclasses) that say what they got."""
+"""Bad clouds, weights and options raise typed exceptions (ValueError subclasses) that say what they got;
+the array layout and dtype matrix is in test_boundary.py."""
 
 from __future__ import annotations
 
@@ -11,26 +12,6 @@ import biequi
 @pytest.fixture(scope="module")
 def good(golden):
     return golden["ref.points"]
-
-
-@pytest.mark.parametrize(
-    "bad, needle",
-    [
-        (np.zeros((5, 2)), "shape (5, 2) dtype float64"),
-        (np.zeros(6), "shape (6,) dtype float64"),
-        (np.zeros((2, 3, 3)), "shape (2, 3, 3)"),
-        (np.zeros((10, 3), dtype=np.int64), "shape (10, 3) dtype int64"),
-        (np.zeros((10, 3), dtype=np.float16), "dtype float16"),
-        ("not an array", "got"),
-    ],
-)
-def test_wrong_shape_or_dtype(registrar, good, bad, needle):
-    with pytest.raises(ValueError, match="must be an \\(N, 3\\) float32 or float64 array") as e:
-        registrar.register(bad, good)
-    assert isinstance(e.value, biequi.InputError)
-    assert needle in str(e.value) and "reference" in str(e.value)
-    with pytest.raises(biequi.InputError, match="source"):
-        registrar.register(good, bad)
 
 
 def test_nan_empty_degenerate(registrar, good):
@@ -60,9 +41,23 @@ def test_bad_weights_and_options(tmp_path, tiny_path):
         biequi.Registrar(bad)
     with pytest.raises(biequi.WeightsError):
         biequi.Registrar(b"\x00" * 16)
-    for kw in [dict(voxel_size=0.0), dict(voxel_size=float("nan")), dict(threads=0), dict(acceptance_radius=-1.0), dict(num_correspondences=0)]:
-        with pytest.raises(biequi.InputError):
+    for kw, needle in [
+        (dict(voxel_size=0.0), "voxel_size must be positive and finite, got 0"),
+        (dict(voxel_size=float("nan")), "voxel_size must be positive"),
+        (dict(acceptance_radius=-1.0), "acceptance_radius must be positive"),
+        (dict(threads=0), "threads must be at least 1, got 0"),
+        (dict(num_correspondences=0), "num_correspondences must be at least 1, got 0"),
+        (dict(max_points=-1), "max_points must be at least 0, got -1"),
+        (dict(refine_iterations=-2), "refine_iterations must be at least 0, got -2"),
+        (dict(verify_hypotheses=-1), "verify_hypotheses must be at least 0"),
+        (dict(sinkhorn_iterations=-1), "sinkhorn_iterations must be at least 0"),
+    ]:
+        with pytest.raises(biequi.InputError, match=needle):
             biequi.Registrar(tiny_path, **kw)
+    with pytest.raises(TypeError, match="threads"):
+        biequi.Registrar(tiny_path, threads="2")
+    with pytest.raises(TypeError, match="voxel_size"):
+        biequi.Registrar(tiny_path, voxel_size="small")
     if biequi.embedded_weights() is None:
         with pytest.raises(biequi.WeightsError, match="no embedded model"):
             biequi.Registrar()
@@ -72,6 +67,7 @@ def test_bad_weights_and_options(tmp_path, tiny_path):
 
 def test_error_hierarchy():
     assert issubclass(biequi.InputError, ValueError) and issubclass(biequi.InputError, biequi.BiequiError)
+    assert issubclass(biequi.InputTypeError, biequi.InputError) and issubclass(biequi.InputTypeError, TypeError)
     assert issubclass(biequi.WeightsError, ValueError)
     assert issubclass(biequi.PointCloudFileError, ValueError)
     assert issubclass(biequi.RegistrationError, RuntimeError)

@@ -4,6 +4,7 @@ py.typed shipped, every public name documented and resolvable."""
 from __future__ import annotations
 
 import inspect
+import re
 import typing
 from pathlib import Path
 
@@ -28,3 +29,17 @@ def test_public_names_are_documented_and_typed():
     stub = (Path(biequi.__file__).parent / "_biequi.pyi").read_text()
     for name in ["class Registrar", "def register", "def read_point_cloud", "def embedded_weights"]:
         assert name in stub
+
+
+def test_quoted_defaults_come_from_the_engine():
+    # Docstrings and the package README quote defaults as ``NAME`` = value; each must be the engine's.
+    from conftest import ROOT
+
+    quoted = re.compile(r"``([A-Z_]+)`` = (\d+)")
+    texts = {"Registrar docstring": inspect.getdoc(biequi.Registrar) or ""}
+    texts["crates/biequi-py/README.md"] = (ROOT / "crates" / "biequi-py" / "README.md").read_text()
+    for where, text in texts.items():
+        for name, value in quoted.findall(text):
+            assert getattr(biequi, name) == int(value), f"{where} quotes {name} = {value}, the engine's is {getattr(biequi, name)}"
+    found = {name for name, _ in quoted.findall(texts["Registrar docstring"])}
+    assert {"VERIFY_HYPOTHESES", "REFINE_ITERATIONS", "TRAINING_POINT_LIMIT"} <= found

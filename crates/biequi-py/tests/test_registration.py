@@ -12,22 +12,7 @@ import numpy as np
 import pytest
 
 import biequi
-
-
-def rigid(seed: int, scale: float = 3.0) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    t = np.eye(4)
-    t[:3, :3] = q
-    t[:3, 3] = rng.normal(size=3) * scale
-    return t
-
-
-def apply(t: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return p @ t[:3, :3].T + t[:3, 3]
+from conftest import apply, rigid
 
 
 def test_golden_transform_and_result_shape(registrar, golden):
@@ -65,19 +50,6 @@ def test_swapping_inputs_inverts(registrar, golden):
     fwd = registrar.register(golden["ref.points"], golden["src.points"])
     bwd = registrar.register(golden["src.points"], golden["ref.points"])
     np.testing.assert_allclose(bwd.transform @ fwd.transform, np.eye(4), atol=5e-2)
-
-
-def test_float32_strided_fortran_and_lists(registrar, golden):
-    x, y = golden["ref.points"], golden["src.points"]
-    want = registrar.register(x, y).transform
-    np.testing.assert_allclose(registrar.register(x.astype(np.float32), y.astype(np.float32)).transform, want, atol=1e-4)
-    np.testing.assert_allclose(registrar.register(np.asfortranarray(x), np.asfortranarray(y)).transform, want, atol=1e-12)
-    big = np.zeros((2000, 6))
-    big[:, ::2] = x
-    np.testing.assert_allclose(registrar.register(big[:, ::2], y).transform, want, atol=1e-12)
-    ro = x.copy()
-    ro.setflags(write=False)
-    np.testing.assert_allclose(registrar.register(ro, y.tolist()).transform, want, atol=1e-12)
 
 
 def test_thread_count_does_not_change_the_result(tiny_path, golden):

@@ -5,6 +5,9 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
+VERIFY_HYPOTHESES: int
+REFINE_ITERATIONS: int
+TRAINING_POINT_LIMIT: int
 
 class Registrar:
     def __init__(
@@ -26,6 +29,8 @@ class Registrar:
     def threads(self) -> int: ...
     @property
     def weights(self) -> str: ...
+    @property
+    def weight_bytes(self) -> Optional[bytes]: ...
     @property
     def voxel_size(self) -> Optional[float]: ...
 

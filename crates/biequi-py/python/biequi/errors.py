@@ -4,7 +4,7 @@ registration), so ``except ValueError`` works too."""
 
 from __future__ import annotations
 
-__all__ = ["BiequiError", "InputError", "WeightsError", "PointCloudFileError", "RegistrationError"]
+__all__ = ["BiequiError", "InputError", "InputTypeError", "WeightsError", "PointCloudFileError", "RegistrationError"]
 
 
 class BiequiError(Exception):
@@ -14,6 +14,11 @@ class BiequiError(Exception):
 class InputError(BiequiError, ValueError):
     """A point cloud or option is unusable: wrong shape or dtype, NaN/inf, empty, degenerate
     (all points identical or collinear), too few points, or an out-of-range option."""
+
+
+class InputTypeError(InputError, TypeError):
+    """An input is not an array of real numbers at all (a string, ``None``, a dict, a bool or complex
+    array, ...). Also a :class:`TypeError`, as Python raises for a wrong type."""
 
 
 class WeightsError(BiequiError, ValueError):
