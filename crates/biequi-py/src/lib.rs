@@ -113,7 +113,7 @@ fn input<'py>(py: Python<'py>, obj: &Bound<'py, PyAny>, name: &str) -> PyResult<
         let ty = obj.get_type().name().map(|n| n.to_string()).unwrap_or_default();
         return Err(bad(format!("an (N, 3) numpy array, got an object of type {ty}")));
     };
-    let got = format!("shape {} dtype {}", shape_str(&a.shape()), a.dtype());
+    let got = format!("shape {} dtype {}", shape_str(a.shape()), a.dtype());
     if !(a.ndim() == 2 && a.shape()[1] == 3) {
         return Err(bad(format!("an (N, 3) array, got {got}")));
     }
@@ -190,6 +190,7 @@ impl PyRegistrar {
 #[pymethods]
 impl PyRegistrar {
     #[new]
+    #[allow(clippy::too_many_arguments)] // one per Python keyword argument
     #[pyo3(signature = (weights=None, *, voxel_size=None, threads=None, max_points=None, refine_iterations=None, verify_hypotheses=None, num_correspondences=None, sinkhorn_iterations=None, acceptance_radius=None))]
     fn new(
         py: Python<'_>,
