@@ -4,6 +4,8 @@
 use biequi::nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 use biequi::{RegisterOptions, Registrar, Registration, Rigid, SplitMix64};
 
+pub mod thin_reference;
+
 #[allow(unused_imports)]
 pub use biequi::synthetic::{crop, room, room_pair, room_pair_radius};
 

@@ -1,9 +1,6 @@
 //! Float64 geometry: pose-equivariant subsampling (MODEL.md §2), k-NN (§3), patches (§7) and weighted
 //! Kabsch (§9). Every tie is broken by the smaller index.
 
-use std::collections::HashMap;
-use std::hash::{BuildHasherDefault, Hasher};
-
 use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 
@@ -58,41 +55,26 @@ pub fn centroid(p: &[Point]) -> Point {
 }
 
 /// The visit order of §2 for a **centred** cloud: indices sorted by `‖p‖²` (x² + y² + z²), ties by index.
+/// Keys and sort are parallel; the order is a total one (key, index), so it does not depend on threads.
 pub fn visit_order(p: &[Point]) -> Vec<usize> {
-    let d: Vec<f64> = p.iter().map(|q| q[0] * q[0] + q[1] * q[1] + q[2] * q[2]).collect();
-    let mut order: Vec<usize> = (0..p.len()).collect();
-    let d: Vec<f64> = d.into_iter().map(tie_key).collect();
-    order.sort_by(|&a, &b| d[a].total_cmp(&d[b]).then(a.cmp(&b)));
-    order
+    let mut keyed: Vec<u128> = p
+        .par_iter()
+        .enumerate()
+        .map(|(i, q)| {
+            let d = tie_key(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]);
+            (u128::from(total_order_bits(d)) << 64) | i as u128
+        })
+        .collect();
+    keyed.par_sort_unstable();
+    keyed.into_par_iter().map(|k| k as u64 as usize).collect()
 }
 
-/// A multiply-xor hasher for integer cell keys (SipHash dominated the subsampling time).
-#[derive(Default)]
-struct CellHasher(u64);
-
-impl Hasher for CellHasher {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-    fn write(&mut self, bytes: &[u8]) {
-        for c in bytes.chunks(8) {
-            let mut b = [0u8; 8];
-            b[..c.len()].copy_from_slice(c);
-            self.write_u64(u64::from_le_bytes(b));
-        }
-    }
-    fn write_u64(&mut self, v: u64) {
-        self.0 = (self.0.rotate_left(5) ^ v).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    }
-    fn write_i64(&mut self, v: i64) {
-        self.write_u64(v as u64);
-    }
-    fn write_usize(&mut self, v: usize) {
-        self.write_u64(v as u64);
-    }
+/// A `u64` whose unsigned order is `f64::total_cmp`'s order of `x` (the standard library's mapping).
+#[inline]
+fn total_order_bits(x: f64) -> u64 {
+    let b = x.to_bits() as i64;
+    ((b ^ (((b >> 63) as u64) >> 1) as i64) as u64) ^ (1 << 63)
 }
-
-type CellMap = HashMap<[i64; 3], Vec<usize>, BuildHasherDefault<CellHasher>>;
 
 #[inline]
 fn cell_of(p: &Point, r: f64) -> [i64; 3] {
@@ -101,30 +83,186 @@ fn cell_of(p: &Point, r: f64) -> [i64; 3] {
     [f(p[0]), f(p[1]), f(p[2])]
 }
 
-/// One level of §2: visit `candidates` (indices into `p`, already in visit order) and keep a point when
-/// no kept point lies at squared distance `< r²` (compared as [`tie_key`]s). A hash grid of cell size r accelerates the test and
-/// gives exactly the naive result. Returns the kept indices in visit order.
-pub fn subsample_level(p: &[Point], candidates: &[usize], r: f64) -> Vec<usize> {
-    let r2 = tie_key(r * r);
-    let mut grid: CellMap = CellMap::default();
-    let mut kept = Vec::new();
-    for &i in candidates {
-        let c = cell_of(&p[i], r);
-        let mut free = true;
-        'outer: for dx in -1..=1i64 {
-            for dy in -1..=1i64 {
-                for dz in -1..=1i64 {
-                    if let Some(v) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        if v.iter().any(|&j| tie_key(dist2(&p[i], &p[j])) < r2) {
-                            free = false;
-                            break 'outer;
+/// Cells per chunk of the parallel neighbour-row build (fixed, so the work split ignores the thread count).
+const GRID_CHUNK: usize = 4096;
+
+/// Offsets of the nine neighbour rows `(dy, dz)`, the candidate's own row first (most rejections end there).
+const ROWS: [(i64, i64); 9] = [
+    (0, 0),
+    (-1, -1),
+    (0, -1),
+    (1, -1),
+    (-1, 0),
+    (1, 0),
+    (-1, 1),
+    (0, 1),
+    (1, 1),
+];
+
+/// The candidates of one [`subsample_level`] round bucketed into cubic cells of side `r` (a hash grid
+/// whose hash is the cell's linear index in the candidates' bounding box): cells are the sorted distinct
+/// linear indices, and for every cell the occupied cells among its 3×3×3 neighbours, stored per row
+/// `(dy, dz)` as a range of cell ids (the cells x−1, x, x+1 of a row are adjacent in sorted order).
+struct RadiusGrid {
+    /// Cell id of each candidate position.
+    cell: Vec<u32>,
+    /// `(cells, 9)`: first cell id of each neighbour row.
+    row_start: Vec<u32>,
+    /// `(cells, 9)`: number of occupied cells in that row (0–3).
+    row_len: Vec<u8>,
+}
+
+impl RadiusGrid {
+    fn new(p: &[Point], candidates: &[usize], r: f64) -> Self {
+        // Bounding box of the finite coordinates. A point with a non-finite coordinate is at a non-finite
+        // distance from every point, so it neither blocks nor is blocked; any cell will do for it.
+        let (lo, hi) = candidates
+            .par_iter()
+            .map(|&i| p[i])
+            .fold(
+                || ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
+                |(mut lo, mut hi), q| {
+                    for k in 0..3 {
+                        if q[k].is_finite() {
+                            lo[k] = lo[k].min(q[k]);
+                            hi[k] = hi[k].max(q[k]);
                         }
                     }
-                }
+                    (lo, hi)
+                },
+            )
+            .reduce(
+                || ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
+                |a, b| {
+                    (
+                        [0, 1, 2].map(|k| a.0[k].min(b.0[k])),
+                        [0, 1, 2].map(|k| a.1[k].max(b.1[k])),
+                    )
+                },
+            );
+        let (lo, hi) = (
+            [0, 1, 2].map(|k| if lo[k] <= hi[k] { lo[k] } else { 0.0 }),
+            [0, 1, 2].map(|k| if lo[k] <= hi[k] { hi[k] } else { 0.0 }),
+        );
+        // Side r (the cells of the original hash map) unless the linear index would overflow: then coarser
+        // cells, which keep the 27-cell test exact since every point within r stays in a neighbouring cell.
+        const MAX_LINEAR: f64 = (1u64 << 62) as f64;
+        let span = |c: f64| -> f64 {
+            (0..3)
+                .map(|k| (hi[k] / c).floor() - (lo[k] / c).floor() + 3.0)
+                .product()
+        };
+        let side = if span(r) <= MAX_LINEAR {
+            r
+        } else {
+            let extent = (0..3).map(|k| hi[k] - lo[k]).fold(0.0, f64::max);
+            let c = (extent / (1u64 << 20) as f64).max(r);
+            if c.is_finite() {
+                c
+            } else {
+                f64::MAX
             }
+        };
+        let (c_lo, c_hi) = (cell_of(&lo, side), cell_of(&hi, side));
+        // One empty cell of margin on each side, so that every neighbour index is in range.
+        let dims = [0, 1, 2].map(|k| (c_hi[k] - c_lo[k] + 3) as u64);
+        let linear = |q: &Point| -> u64 {
+            let c = cell_of(q, side);
+            let at = |k: usize| (c[k].clamp(c_lo[k], c_hi[k]) - c_lo[k] + 1) as u64;
+            at(0) + dims[0] * (at(1) + dims[1] * at(2))
+        };
+        let mut keyed: Vec<u128> = candidates
+            .par_iter()
+            .enumerate()
+            .map(|(pos, &i)| (u128::from(linear(&p[i])) << 64) | pos as u128)
+            .collect();
+        keyed.par_sort_unstable();
+        let mut cell = vec![0u32; candidates.len()];
+        let mut cell_key: Vec<u64> = Vec::new();
+        for &e in &keyed {
+            let key = (e >> 64) as u64;
+            if cell_key.last() != Some(&key) {
+                cell_key.push(key);
+            }
+            cell[e as u64 as usize] = (cell_key.len() - 1) as u32;
         }
-        if free {
-            grid.entry(c).or_default().push(i);
+        drop(keyed);
+        // Row (dy, dz) of a cell starts at the cell x−1 of that row: a key offset that is the same for every
+        // cell, so within a chunk of cells the row starts are found by one merge walk over the sorted keys.
+        let row_offset = ROWS.map(|(dy, dz)| -1 + dims[0] as i64 * (dy + dims[1] as i64 * dz));
+        let mut row_start = vec![0u32; cell_key.len() * 9];
+        let mut row_len = vec![0u8; cell_key.len() * 9];
+        row_start
+            .par_chunks_mut(GRID_CHUNK * 9)
+            .zip(row_len.par_chunks_mut(GRID_CHUNK * 9))
+            .enumerate()
+            .for_each(|(chunk, (starts, lens))| {
+                let cells = &cell_key[chunk * GRID_CHUNK..(chunk * GRID_CHUNK + starts.len() / 9)];
+                for (row, &offset) in row_offset.iter().enumerate() {
+                    let target = |key: u64| (key as i64 + offset) as u64;
+                    let mut j = cell_key.partition_point(|&k| k < target(cells[0]));
+                    for (c, &key) in cells.iter().enumerate() {
+                        let first = target(key);
+                        while j < cell_key.len() && cell_key[j] < first {
+                            j += 1;
+                        }
+                        let len = cell_key[j..].iter().take(3).take_while(|&&k| k <= first + 2).count();
+                        starts[c * 9 + row] = j as u32;
+                        lens[c * 9 + row] = len as u8;
+                    }
+                }
+            });
+        Self {
+            cell,
+            row_start,
+            row_len,
+        }
+    }
+}
+
+/// One level of §2: visit `candidates` (indices into `p`, already in visit order) and keep a point when
+/// no kept point lies at squared distance `< r²` (compared as [`tie_key`]s). Returns the kept indices in
+/// visit order.
+///
+/// The greedy visit is sequential by definition; a [`RadiusGrid`] of cell side r, built in parallel,
+/// limits each test to the kept points of the 27 surrounding cells, which gives exactly the naive result
+/// in O(N) (plus a parallel sort). At most `u32::MAX` candidates.
+pub fn subsample_level(p: &[Point], candidates: &[usize], r: f64) -> Vec<usize> {
+    assert!(
+        candidates.len() < u32::MAX as usize,
+        "subsample_level: more than 2³² − 1 candidates"
+    );
+    if candidates.is_empty() {
+        return Vec::new();
+    }
+    let r2 = tie_key(r * r);
+    let grid = RadiusGrid::new(p, candidates, r);
+    const NONE: u32 = u32::MAX;
+    // Kept points per cell as linked lists: the most recent kept point of each cell, and the one before.
+    let mut head = vec![NONE; grid.row_len.len() / 9];
+    let mut previous: Vec<u32> = Vec::new();
+    let mut kept_points: Vec<Point> = Vec::new();
+    let mut kept = Vec::new();
+    for (pos, &i) in candidates.iter().enumerate() {
+        let q = &p[i];
+        let c = grid.cell[pos] as usize;
+        let blocked = (c * 9..c * 9 + 9).any(|row| {
+            let start = grid.row_start[row] as usize;
+            head[start..start + grid.row_len[row] as usize].iter().any(|&first| {
+                let mut j = first;
+                while j != NONE {
+                    if tie_key(dist2(q, &kept_points[j as usize])) < r2 {
+                        return true;
+                    }
+                    j = previous[j as usize];
+                }
+                false
+            })
+        });
+        if !blocked {
+            previous.push(head[c]);
+            head[c] = kept.len() as u32;
+            kept_points.push(*q);
             kept.push(i);
         }
     }
