@@ -45,11 +45,11 @@ pub mod weights;
 pub use config::ModelConfig;
 pub use error::{Cloud, Degeneracy, Error, Result, WeightsError};
 pub use geometry::{Point, Rigid};
-pub use model::{Model, Timings, Trace};
+pub use model::{EncodedCloud, Model, Timings, Trace};
 /// Re-exported so callers can use [`Rigid`] without a version mismatch.
 pub use nalgebra;
 pub use registrar::{
-    Correspondence, RegisterOptions, Registrar, Registration, REFINE_ITERATIONS, TRAINING_POINT_LIMIT,
-    VERIFY_HYPOTHESES,
+    CloudInput, Correspondence, PreparedCloud, RegisterOptions, Registrar, Registration, REFINE_ITERATIONS,
+    TRAINING_POINT_LIMIT, VERIFY_HYPOTHESES,
 };
 pub use weights::{ModelWeights, SplitMix64};

@@ -36,6 +36,20 @@ pub struct RunParams {
     pub acceptance_radius: f64,
 }
 
+/// The stages of one cloud that need no other cloud: levels and neighbourhoods, backbone, fine features
+/// and patches ([`Model::encode`]; a [`crate::PreparedCloud`] keeps them).
+#[derive(Debug, Clone)]
+pub struct EncodedCloud {
+    /// Levels and neighbourhoods.
+    pub pyramid: Pyramid,
+    /// Encoder and decoder outputs.
+    pub backbone: BackboneOutput,
+    /// `(N_dense, d_f)`.
+    pub fine_features: Vec<f32>,
+    /// Patches: dense positions per superpoint.
+    pub patches: Vec<Vec<usize>>,
+}
+
 /// Everything one cloud went through.
 #[derive(Debug, Clone)]
 pub struct CloudTrace {
@@ -80,6 +94,60 @@ pub struct Timings {
     pub refine: f64,
     /// Wall time of the whole call.
     pub total: f64,
+}
+
+impl Timings {
+    /// The stages one cloud goes through alone (prepare to patches).
+    fn per_cloud(&mut self) -> [&mut f64; 5] {
+        [
+            &mut self.prepare,
+            &mut self.subsample,
+            &mut self.knn,
+            &mut self.backbone,
+            &mut self.patches,
+        ]
+    }
+}
+
+/// Run the one-cloud work `a` and `b` concurrently, each recording its stages in its own [`Timings`], and
+/// add the wall time to `timings`' per-cloud stages in proportion to each stage's share of the work.
+pub(crate) fn join_timed<A: Send, B: Send>(
+    a: impl FnOnce(&mut Timings) -> A + Send,
+    b: impl FnOnce(&mut Timings) -> B + Send,
+    timings: &mut Timings,
+) -> (A, B) {
+    let t = Instant::now();
+    let ((ra, mut ta), (rb, mut tb)) = rayon::join(
+        || {
+            let mut t = Timings::default();
+            (a(&mut t), t)
+        },
+        || {
+            let mut t = Timings::default();
+            (b(&mut t), t)
+        },
+    );
+    let wall = t.elapsed().as_secs_f64();
+    let stages: Vec<f64> = ta
+        .per_cloud()
+        .into_iter()
+        .zip(tb.per_cloud())
+        .map(|(x, y)| *x + *y)
+        .collect();
+    let work: f64 = stages.iter().sum();
+    for (total, stage) in timings.per_cloud().into_iter().zip(stages) {
+        *total += if work > 0.0 { wall * stage / work } else { 0.0 };
+    }
+    (ra, rb)
+}
+
+/// The pair stages of one forward pass: transformer, coarse and fine matching, local-to-global.
+struct PairTrace {
+    transformer: TransformerTrace,
+    coarse_features: [Vec<f32>; 2],
+    coarse: Vec<CoarseMatch>,
+    fine: Vec<FineMatch>,
+    pair0_log_p: Option<Vec<f32>>,
 }
 
 /// Every intermediate of one forward pass.
@@ -129,6 +197,34 @@ impl Model {
         Ok(pyr)
     }
 
+    /// The stages of the forward pass that see one cloud only, on `p` in model units (centred, scaled):
+    /// pyramid ([`Error::TooFewPoints`] when a level is too small), backbone, fine features and patches.
+    /// Adds their seconds to `timings`.
+    pub fn encode(&self, p: &[Point], cloud: Cloud, timings: &mut Timings) -> Result<EncodedCloud> {
+        let cfg = &self.config;
+        let t = Instant::now();
+        let pyramid = self.pyramid(p, cloud)?;
+        let (sub, nn) = pyramid.timings;
+        let share = if sub + nn > 0.0 { sub / (sub + nn) } else { 0.5 };
+        let wall = t.elapsed().as_secs_f64();
+        timings.subsample += wall * share;
+        timings.knn += wall * (1.0 - share);
+        let t = Instant::now();
+        let backbone = self.backbone.forward(p, &pyramid);
+        timings.backbone += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let (dl, l) = (cfg.dense_level, cfg.num_levels - 1);
+        let fine_features = self.fine.features(backbone.dense(cfg));
+        let patches = patches(&pyramid.points[dl], &pyramid.points[l], cfg.patch_size);
+        timings.patches += t.elapsed().as_secs_f64();
+        Ok(EncodedCloud {
+            pyramid,
+            backbone,
+            fine_features,
+            patches,
+        })
+    }
+
     /// The forward pass on two clouds in model units (centred, scaled). Returns the full trace; `lgr` is
     /// `Err(NoCorrespondences)` when fewer than 3 correspondences survive.
     pub fn run(
@@ -138,27 +234,60 @@ impl Model {
         params: &RunParams,
         timings: &mut Timings,
     ) -> Result<(Trace, Result<LgrResult>)> {
+        let (ex, ey) = join_timed(
+            |t| self.encode(x, Cloud::Reference, t),
+            |t| self.encode(y, Cloud::Source, t),
+            timings,
+        );
+        let (ex, ey) = (ex?, ey?);
+        let (pair, lgr) = self.match_pair(&ex, &ey, params, true, timings);
+        Ok((Trace::new([ex, ey], pair, &lgr), lgr))
+    }
+
+    /// The forward pass from two encoded clouds on: the full trace and the local-to-global result.
+    pub(crate) fn run_encoded(
+        &self,
+        x: &EncodedCloud,
+        y: &EncodedCloud,
+        params: &RunParams,
+        timings: &mut Timings,
+    ) -> (Trace, Result<LgrResult>) {
+        let (pair, lgr) = self.match_pair(x, y, params, true, timings);
+        (Trace::new([x.clone(), y.clone()], pair, &lgr), lgr)
+    }
+
+    /// The pooled fine correspondences and the local-to-global result of two encoded clouds, untraced.
+    pub(crate) fn correspond(
+        &self,
+        x: &EncodedCloud,
+        y: &EncodedCloud,
+        params: &RunParams,
+        timings: &mut Timings,
+    ) -> (Vec<FineMatch>, Result<LgrResult>) {
+        let (pair, lgr) = self.match_pair(x, y, params, false, timings);
+        (pair.fine, lgr)
+    }
+
+    /// Transformer, coarse and fine matching and local-to-global of two encoded clouds; `traced` keeps the
+    /// transformer's per-block features and coarse pair 0's matching matrix.
+    fn match_pair(
+        &self,
+        x: &EncodedCloud,
+        y: &EncodedCloud,
+        params: &RunParams,
+        traced: bool,
+        timings: &mut Timings,
+    ) -> (PairTrace, Result<LgrResult>) {
         let cfg = &self.config;
-        let t = Instant::now();
-        let (px, py) = rayon::join(|| self.pyramid(x, Cloud::Reference), || self.pyramid(y, Cloud::Source));
-        let (px, py) = (px?, py?);
-        // The two pyramids build concurrently: split their wall time by each step's share of the work.
-        let wall = t.elapsed().as_secs_f64();
-        let (sub, nn) = (px.timings.0 + py.timings.0, px.timings.1 + py.timings.1);
-        let share = if sub + nn > 0.0 { sub / (sub + nn) } else { 0.5 };
-        timings.subsample += wall * share;
-        timings.knn += wall * (1.0 - share);
-        let t = Instant::now();
-        let (bx, by) = rayon::join(|| self.backbone.forward(x, &px), || self.backbone.forward(y, &py));
-        timings.backbone += t.elapsed().as_secs_f64();
+        let (px, py) = (&x.pyramid, &y.pyramid);
         let l = cfg.num_levels - 1;
-        let mut ttrace = TransformerTrace::default();
+        let mut transformer = TransformerTrace::default();
         let (fx, fy, tt) = self.transformer.forward(
             &px.points[l],
             &py.points[l],
-            &bx.encoder[l],
-            &by.encoder[l],
-            Some(&mut ttrace),
+            &x.backbone.encoder[l],
+            &y.backbone.encoder[l],
+            traced.then_some(&mut transformer),
         );
         timings.geo_embedding += tt[0];
         timings.transformer += tt[1];
@@ -167,38 +296,21 @@ impl Model {
         let coarse = coarse_matching(&fx, &fy, nx, ny, d, params.num_correspondences);
         timings.coarse_matching += t.elapsed().as_secs_f64();
         let t = Instant::now();
-        let dl = cfg.dense_level;
-        let ((gx, patx), (gy, paty)) = rayon::join(
-            || {
-                (
-                    self.fine.features(bx.dense(cfg)),
-                    patches(&px.points[dl], &px.points[l], cfg.patch_size),
-                )
-            },
-            || {
-                (
-                    self.fine.features(by.dense(cfg)),
-                    patches(&py.points[dl], &py.points[l], cfg.patch_size),
-                )
-            },
-        );
-        timings.patches += t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let df = cfg.fine_dim();
-        let (fine, pair0) = fine_matching(
-            &gx,
-            &gy,
-            df,
-            &patx,
-            &paty,
+        let (fine, pair0_log_p) = fine_matching(
+            &x.fine_features,
+            &y.fine_features,
+            cfg.fine_dim(),
+            &x.patches,
+            &y.patches,
             &coarse,
             cfg,
             params.sinkhorn_iterations,
             self.fine.dustbin,
-            true,
+            traced,
         );
         timings.fine_matching += t.elapsed().as_secs_f64();
         let t = Instant::now();
+        let dl = cfg.dense_level;
         let lgr = local_to_global(
             &px.points[dl],
             &py.points[dl],
@@ -208,29 +320,35 @@ impl Model {
             params.acceptance_radius,
         );
         timings.lgr += t.elapsed().as_secs_f64();
-        let trace = Trace {
-            clouds: [
-                CloudTrace {
-                    pyramid: px,
-                    backbone: bx,
-                    fine_features: gx,
-                    coarse_features: fx,
-                    patches: patx,
-                },
-                CloudTrace {
-                    pyramid: py,
-                    backbone: by,
-                    fine_features: gy,
-                    coarse_features: fy,
-                    patches: paty,
-                },
-            ],
-            transformer: ttrace,
+        let pair = PairTrace {
+            transformer,
+            coarse_features: [fx, fy],
             coarse,
             fine,
-            pair0_log_p: pair0,
-            lgr: lgr.as_ref().ok().cloned(),
+            pair0_log_p,
         };
-        Ok((trace, lgr))
+        (pair, lgr)
+    }
+}
+
+impl Trace {
+    fn new(clouds: [EncodedCloud; 2], pair: PairTrace, lgr: &Result<LgrResult>) -> Self {
+        let [fx, fy] = pair.coarse_features;
+        let [x, y] = clouds;
+        let cloud = |e: EncodedCloud, coarse_features: Vec<f32>| CloudTrace {
+            pyramid: e.pyramid,
+            backbone: e.backbone,
+            fine_features: e.fine_features,
+            coarse_features,
+            patches: e.patches,
+        };
+        Self {
+            clouds: [cloud(x, fx), cloud(y, fy)],
+            transformer: pair.transformer,
+            coarse: pair.coarse,
+            fine: pair.fine,
+            pair0_log_p: pair.pair0_log_p,
+            lgr: lgr.as_ref().ok().cloned(),
+        }
     }
 }

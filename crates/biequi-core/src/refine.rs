@@ -34,27 +34,38 @@ pub struct Surface<'a> {
 impl<'a> Surface<'a> {
     /// Index `points` and estimate their normals.
     pub fn new(points: &'a [Point]) -> Self {
-        let index = KnnIndex::new(points);
-        let nn = knn_with(&index, points, NORMAL_NEIGHBOURS);
-        let normals = (0..points.len())
-            .map(|i| {
-                let nbrs = &nn.idx[i * nn.k..(i + 1) * nn.k];
-                let c = nbrs.iter().fold(Vector3::zeros(), |c, &j| c + Vector3::from(points[j])) / nn.k as f64;
-                let cov = nbrs.iter().fold(Matrix3::zeros(), |m, &j| {
-                    let d = Vector3::from(points[j]) - c;
-                    m + d * d.transpose()
-                });
-                let eig = cov.symmetric_eigen();
-                eig.eigenvectors.column(eig.eigenvalues.imin()).into_owned()
-            })
-            .collect();
-        Self { index, normals }
+        Self::with_normals(points, point_normals(points))
+    }
+
+    /// Index `points` whose [`point_normals`] are known.
+    pub fn with_normals(points: &'a [Point], normals: Vec<Vector3<f64>>) -> Self {
+        Self {
+            index: KnnIndex::new(points),
+            normals,
+        }
     }
 
     /// The indexed points.
     pub fn points(&self) -> &'a [Point] {
         self.index.support()
     }
+}
+
+/// The normal of each point: the least principal axis of its [`NORMAL_NEIGHBOURS`] (sign arbitrary).
+pub fn point_normals(points: &[Point]) -> Vec<Vector3<f64>> {
+    let nn = knn_with(&KnnIndex::new(points), points, NORMAL_NEIGHBOURS);
+    (0..points.len())
+        .map(|i| {
+            let nbrs = &nn.idx[i * nn.k..(i + 1) * nn.k];
+            let c = nbrs.iter().fold(Vector3::zeros(), |c, &j| c + Vector3::from(points[j])) / nn.k as f64;
+            let cov = nbrs.iter().fold(Matrix3::zeros(), |m, &j| {
+                let d = Vector3::from(points[j]) - c;
+                m + d * d.transpose()
+            });
+            let eig = cov.symmetric_eigen();
+            eig.eigenvectors.column(eig.eigenvalues.imin()).into_owned()
+        })
+        .collect()
 }
 
 /// Refine `init` (`reference ≈ T · source`): each iteration pairs every moved source point with its nearest

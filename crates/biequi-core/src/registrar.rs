@@ -1,13 +1,18 @@
 //! The one obvious call: [`Registrar::register`].
 
+use std::borrow::Cow;
 use std::path::Path;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::OnceLock;
 use std::time::Instant;
+
+use nalgebra::Vector3;
 
 use crate::error::{Cloud, Degeneracy, Error, Result, WeightsError};
 use crate::geometry::{centroid, covariance_eigenvalues, thin, Point, Rigid};
 use crate::lgr::is_inlier;
-use crate::model::{Model, RunParams, Timings, Trace};
-use crate::refine::{icp, verify, DenseFeatures, Surface};
+use crate::model::{join_timed, EncodedCloud, Model, RunParams, Timings, Trace};
+use crate::refine::{icp, point_normals, verify, DenseFeatures, Surface};
 use crate::weights::ModelWeights;
 use crate::ModelConfig;
 
@@ -177,10 +182,16 @@ impl Registration {
 #[derive(Debug, Clone)]
 pub struct Registrar {
     model: Model,
+    /// Distinguishes loaded models (clones share it), so a [`PreparedCloud`] is only used by its own model.
+    id: u64,
 }
+
+/// The next [`Registrar::id`].
+static NEXT_MODEL_ID: AtomicU64 = AtomicU64::new(0);
 
 /// A cloud after checks, centring, scaling and thinning: the model frame that
 /// [`Registrar::register_traced`]'s trace positions are in.
+#[derive(Debug, Clone)]
 pub struct Prepared {
     /// The points the model sees, in model units about their centroid.
     pub points: Vec<Point>,
@@ -260,7 +271,10 @@ impl Registrar {
         if !unused.is_empty() {
             return Err(WeightsError::UnusedTensors { names: unused }.into());
         }
-        Ok(Self { model })
+        Ok(Self {
+            model,
+            id: NEXT_MODEL_ID.fetch_add(1, Ordering::Relaxed),
+        })
     }
 
     /// The model's configuration.
@@ -285,7 +299,40 @@ impl Registrar {
         source: &[[f64; 3]],
         opts: &RegisterOptions,
     ) -> Result<Registration> {
-        self.register_traced(reference, source, opts).map(|(r, _)| r)
+        self.register_prepared(reference, source, opts)
+    }
+
+    /// Register with either cloud raw points or a [`PreparedCloud`] (from [`Registrar::prepare_with`] with
+    /// the same `voxel_size` and `max_points`): the result is bitwise that of [`Registrar::register_with`]
+    /// on the raw points, while the prepared cloud's own stages are not run again. Its stages' timings are
+    /// not in this call's [`Registration::timings`] ([`PreparedCloud::timings`] has them).
+    ///
+    /// ```
+    /// use biequi_core::{Cloud, ModelConfig, ModelWeights, Registrar, RegisterOptions};
+    /// # let mut r = biequi_core::SplitMix64::new(3);
+    /// # let map: Vec<[f64; 3]> = (0..4000).map(|_| [r.uniform() * 4.0, r.uniform() * 4.0, r.uniform()]).collect();
+    /// # let scan: Vec<[f64; 3]> = map.iter().take(2500).map(|p| [p[0] + 0.3, p[1], p[2]]).collect();
+    /// let reg = Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 1))?;
+    /// let opts = RegisterOptions::default().with_threads(1);
+    /// let prepared = reg.prepare_with(&map, Cloud::Reference, &opts)?;
+    /// // every scan against the map reuses the map's thinning, pyramid, features and normals
+    /// let fast = reg.register_prepared(&prepared, &scan, &opts);
+    /// let plain = reg.register_with(&map, &scan, &opts);
+    /// match (fast, plain) {
+    ///     (Ok(a), Ok(b)) => assert_eq!((a.t_ref_src, a.correspondences), (b.t_ref_src, b.correspondences)),
+    ///     (a, b) => assert_eq!(a.err().map(|e| e.to_string()), b.err().map(|e| e.to_string())),
+    /// }
+    /// # Ok::<(), biequi_core::Error>(())
+    /// ```
+    pub fn register_prepared<'a, 'b>(
+        &self,
+        reference: impl Into<CloudInput<'a>>,
+        source: impl Into<CloudInput<'b>>,
+        opts: &RegisterOptions,
+    ) -> Result<Registration> {
+        let (reference, source) = (reference.into(), source.into());
+        self.in_pool(opts, || self.run(reference, source, opts, false))
+            .map(|(r, _)| r)
     }
 
     /// Register and also return every intermediate (model frame: the centred, scaled and thinned inputs;
@@ -296,26 +343,50 @@ impl Registrar {
         source: &[[f64; 3]],
         opts: &RegisterOptions,
     ) -> Result<(Registration, Trace)> {
+        let (r, trace) = self.in_pool(opts, || self.run(reference.into(), source.into(), opts, true))?;
+        Ok((r, trace.expect("a traced run keeps its trace")))
+    }
+
+    /// Bring one cloud through every stage that depends on it alone, with default options; `role` only
+    /// names the cloud in errors. See [`Registrar::prepare_with`].
+    pub fn prepare(&self, points: &[[f64; 3]], role: Cloud) -> Result<PreparedCloud> {
+        self.prepare_with(points, role, &RegisterOptions::default())
+    }
+
+    /// Bring one cloud through every stage that depends on it alone (checks, centring, scaling, thinning,
+    /// pyramid and neighbourhoods, backbone and fine features, patches, ICP normals) for
+    /// [`Registrar::register_prepared`] as reference or source, any number of times. `opts.voxel_size` and
+    /// `opts.max_points` shape the result and must match the options of the registrations that use it;
+    /// `opts.threads` as in registration. `role` only names the cloud in errors.
+    pub fn prepare_with(&self, points: &[[f64; 3]], role: Cloud, opts: &RegisterOptions) -> Result<PreparedCloud> {
+        let settings = self.settings(opts)?;
+        self.in_pool(opts, || {
+            let t = Instant::now();
+            let mut timings = Timings::default();
+            let prepared = self.prepare_cloud(points, role, &settings, &mut timings)?;
+            let t_normals = Instant::now();
+            prepared.normals();
+            timings.refine = t_normals.elapsed().as_secs_f64();
+            timings.total = t.elapsed().as_secs_f64();
+            Ok(PreparedCloud { timings, ..prepared })
+        })
+    }
+
+    /// `f` in a pool of `opts.threads` threads (the current pool when `None`).
+    fn in_pool<T: Send>(&self, opts: &RegisterOptions, f: impl FnOnce() -> Result<T> + Send) -> Result<T> {
         match opts.threads {
             Some(0) => Err(Error::InvalidOptions("threads must be ≥ 1".into())),
-            Some(n) => {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(n)
-                    .build()
-                    .map_err(|e| Error::InvalidOptions(format!("cannot build a {n}-thread pool: {e}")))?;
-                pool.install(|| self.run(reference, source, opts))
-            }
-            None => self.run(reference, source, opts),
+            Some(n) => rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .map_err(|e| Error::InvalidOptions(format!("cannot build a {n}-thread pool: {e}")))?
+                .install(f),
+            None => f(),
         }
     }
 
-    fn run(
-        &self,
-        reference: &[[f64; 3]],
-        source: &[[f64; 3]],
-        opts: &RegisterOptions,
-    ) -> Result<(Registration, Trace)> {
-        let t_all = Instant::now();
+    /// The options in model units, checked.
+    fn settings(&self, opts: &RegisterOptions) -> Result<Settings> {
         let cfg = &self.model.config;
         let scale = match opts.voxel_size {
             None => 1.0,
@@ -343,13 +414,92 @@ impl Registrar {
         if params.num_correspondences == 0 {
             return Err(Error::InvalidOptions("num_correspondences must be ≥ 1".into()));
         }
-        let mut timings = Timings::default();
+        Ok(Settings {
+            scale,
+            max_points: opts.max_points.unwrap_or(TRAINING_POINT_LIMIT),
+            params,
+        })
+    }
+
+    /// Checks, centring, scaling, thinning ([`prepare`]) and the model's one-cloud stages; no normals.
+    fn prepare_cloud(
+        &self,
+        points: &[[f64; 3]],
+        role: Cloud,
+        settings: &Settings,
+        timings: &mut Timings,
+    ) -> Result<PreparedCloud> {
+        let cfg = &self.model.config;
         let t = Instant::now();
-        let max_points = opts.max_points.unwrap_or(TRAINING_POINT_LIMIT);
-        let x = prepare(reference, Cloud::Reference, scale, cfg.voxel_size, max_points)?;
-        let y = prepare(source, Cloud::Source, scale, cfg.voxel_size, max_points)?;
-        timings.prepare = t.elapsed().as_secs_f64();
-        let (trace, lgr) = self.model.run(&x.points, &y.points, &params, &mut timings)?;
+        let frame = prepare(points, role, settings.scale, cfg.voxel_size, settings.max_points)?;
+        let input_points = frame.input_index.iter().map(|&i| points[i]).collect();
+        timings.prepare += t.elapsed().as_secs_f64();
+        let encoded = self.model.encode(&frame.points, role, timings)?;
+        Ok(PreparedCloud {
+            frame,
+            input_points,
+            encoded,
+            normals: OnceLock::new(),
+            model_id: self.id,
+            scale: settings.scale,
+            max_points: settings.max_points,
+            timings: Timings::default(),
+        })
+    }
+
+    /// A prepared cloud for `input`: borrowed when it was prepared with these settings, made otherwise.
+    fn prepared<'a>(
+        &self,
+        input: CloudInput<'a>,
+        role: Cloud,
+        settings: &Settings,
+        timings: &mut Timings,
+    ) -> Result<Cow<'a, PreparedCloud>> {
+        match input {
+            CloudInput::Points(p) => Ok(Cow::Owned(self.prepare_cloud(p, role, settings, timings)?)),
+            CloudInput::Prepared(p) if p.model_id != self.id => Err(Error::InvalidOptions(format!(
+                "the prepared {role} was made by another Registrar: prepare it with this one"
+            ))),
+            CloudInput::Prepared(p) if p.scale == settings.scale && p.max_points == settings.max_points => {
+                Ok(Cow::Borrowed(p))
+            }
+            CloudInput::Prepared(p) => Err(Error::InvalidOptions(format!(
+                "the prepared {role} was made at {} model units per input unit and max_points {}, \
+                 this registration asks for {} and {}: prepare it with the same voxel_size and max_points",
+                p.scale, p.max_points, settings.scale, settings.max_points
+            ))),
+        }
+    }
+
+    fn run(
+        &self,
+        reference: CloudInput<'_>,
+        source: CloudInput<'_>,
+        opts: &RegisterOptions,
+        traced: bool,
+    ) -> Result<(Registration, Option<Trace>)> {
+        let t_all = Instant::now();
+        let cfg = &self.model.config;
+        let settings = self.settings(opts)?;
+        let acceptance = settings.params.acceptance_radius;
+        let mut timings = Timings::default();
+        let (x, y) = join_timed(
+            |t| self.prepared(reference, Cloud::Reference, &settings, t),
+            |t| self.prepared(source, Cloud::Source, &settings, t),
+            &mut timings,
+        );
+        let (x, y) = (x?, y?);
+        let (fine, trace, lgr) = if traced {
+            let (trace, lgr) = self
+                .model
+                .run_encoded(&x.encoded, &y.encoded, &settings.params, &mut timings);
+            (trace.fine.clone(), Some(trace), lgr)
+        } else {
+            let (fine, lgr) = self
+                .model
+                .correspond(&x.encoded, &y.encoded, &settings.params, &mut timings);
+            (fine, None, lgr)
+        };
         let lgr = lgr?;
         let t = Instant::now();
         let t_model = match opts.refine_iterations.unwrap_or(REFINE_ITERATIONS) {
@@ -357,9 +507,8 @@ impl Registrar {
             // Source: its dense level (a third of the points); reference: every point the model saw.
             n => {
                 let dl = cfg.dense_level;
-                let [rt, st] = &trace.clouds;
-                let dense = &st.pyramid.points[dl];
-                let surface = Surface::new(&x.points);
+                let dense = &y.encoded.pyramid.points[dl];
+                let surface = Surface::with_normals(&x.frame.points, x.normals().clone());
                 let m = opts
                     .verify_hypotheses
                     .unwrap_or(VERIFY_HYPOTHESES)
@@ -368,9 +517,9 @@ impl Registrar {
                     0 | 1 => lgr.transform,
                     m => {
                         let features = DenseFeatures::new(
-                            &rt.pyramid.points[dl],
-                            &rt.fine_features,
-                            &st.fine_features,
+                            &x.encoded.pyramid.points[dl],
+                            &x.encoded.fine_features,
+                            &y.encoded.fine_features,
                             cfg.fine_dim(),
                         );
                         verify(
@@ -387,31 +536,29 @@ impl Registrar {
                 icp(&surface, dense, &start, acceptance, n)
             }
         };
-        timings.refine = t.elapsed().as_secs_f64();
+        timings.refine += t.elapsed().as_secs_f64();
         // Model frame → input frame: x = R y + (c_x − R c_y + t'/s).
         let r = t_model.r;
-        let cx = nalgebra::Vector3::from(x.centroid);
-        let cy = nalgebra::Vector3::from(y.centroid);
+        let cx = nalgebra::Vector3::from(x.frame.centroid);
+        let cy = nalgebra::Vector3::from(y.frame.centroid);
         let rigid = Rigid {
             r,
-            t: cx - r * cy + t_model.t / scale,
+            t: cx - r * cy + t_model.t / settings.scale,
         };
         let dl = cfg.dense_level;
-        let ix = &trace.clouds[0].pyramid.indices[dl];
-        let iy = &trace.clouds[1].pyramid.indices[dl];
-        let correspondences: Vec<Correspondence> = trace
-            .fine
+        let ix = &x.encoded.pyramid.indices[dl];
+        let iy = &y.encoded.pyramid.indices[dl];
+        let correspondences: Vec<Correspondence> = fine
             .iter()
             .map(|f| {
-                let inlier = is_inlier(&t_model, &x.points[ix[f.ref_idx]], &y.points[iy[f.src_idx]], acceptance);
-                let (ri, si) = (x.input_index[ix[f.ref_idx]], y.input_index[iy[f.src_idx]]);
+                let (kx, ky) = (ix[f.ref_idx], iy[f.src_idx]);
                 Correspondence {
-                    ref_index: ri,
-                    src_index: si,
-                    ref_point: reference[ri],
-                    src_point: source[si],
+                    ref_index: x.frame.input_index[kx],
+                    src_index: y.frame.input_index[ky],
+                    ref_point: x.input_points[kx],
+                    src_point: y.input_points[ky],
                     score: f.score,
-                    inlier,
+                    inlier: is_inlier(&t_model, &x.frame.points[kx], &y.frame.points[ky], acceptance),
                 }
             })
             .collect();
@@ -423,12 +570,85 @@ impl Registrar {
             inlier_ratio: inlier_count as f64 / correspondences.len().max(1) as f64,
             inlier_count,
             correspondences,
-            num_superpoints: [
-                trace.clouds[0].pyramid.indices[l].len(),
-                trace.clouds[1].pyramid.indices[l].len(),
-            ],
+            num_superpoints: [x.encoded.pyramid.indices[l].len(), y.encoded.pyramid.indices[l].len()],
             timings,
         };
         Ok((reg, trace))
+    }
+}
+
+/// [`RegisterOptions`] in model units, checked.
+struct Settings {
+    /// Model units per input unit.
+    scale: f64,
+    /// Thinning cap (0: none).
+    max_points: usize,
+    params: RunParams,
+}
+
+/// One cloud after every stage that depends on it alone ([`Registrar::prepare_with`]); either cloud of
+/// [`Registrar::register_prepared`], any number of times. Its size is that of the thinned cloud (at most
+/// `max_points` points), however large the input was.
+#[derive(Debug, Clone)]
+pub struct PreparedCloud {
+    frame: Prepared,
+    /// Input coordinates of `frame.points`.
+    input_points: Vec<Point>,
+    encoded: EncodedCloud,
+    /// ICP normals, made the first time the cloud is a reference (at once by [`Registrar::prepare_with`]).
+    normals: OnceLock<Vec<Vector3<f64>>>,
+    /// The [`Registrar::id`] that made it.
+    model_id: u64,
+    scale: f64,
+    max_points: usize,
+    timings: Timings,
+}
+
+impl PreparedCloud {
+    /// The points the model sees (model units, about their centroid) and their input indices.
+    pub fn frame(&self) -> &Prepared {
+        &self.frame
+    }
+
+    /// The model's one-cloud stages.
+    pub fn encoded(&self) -> &EncodedCloud {
+        &self.encoded
+    }
+
+    /// Seconds per stage of the preparation (`refine`: the ICP normals; `total`: the whole call).
+    pub fn timings(&self) -> &Timings {
+        &self.timings
+    }
+
+    fn normals(&self) -> &Vec<Vector3<f64>> {
+        self.normals.get_or_init(|| point_normals(&self.frame.points))
+    }
+}
+
+/// Either cloud of [`Registrar::register_prepared`]: raw points (`&[[f64; 3]]`, `&Vec<[f64; 3]>`) or a
+/// `&PreparedCloud`.
+#[derive(Debug, Clone, Copy)]
+pub enum CloudInput<'a> {
+    /// Points in input units, prepared during the call.
+    Points(&'a [[f64; 3]]),
+    /// A cloud prepared beforehand.
+    Prepared(&'a PreparedCloud),
+}
+
+impl<'a> From<&'a [[f64; 3]]> for CloudInput<'a> {
+    fn from(p: &'a [[f64; 3]]) -> Self {
+        CloudInput::Points(p)
+    }
+}
+
+impl<'a> From<&'a Vec<[f64; 3]>> for CloudInput<'a> {
+    fn from(p: &'a Vec<[f64; 3]>) -> Self {
+        CloudInput::Points(p)
+    }
+}
+
+impl<'a> From<&'a PreparedCloud> for CloudInput<'a> {
+    fn from(p: &'a PreparedCloud) -> Self {
+        CloudInput::Prepared(p)
     }
 }

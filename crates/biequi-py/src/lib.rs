@@ -17,7 +17,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
-use biequi_core::{Error as CoreError, RegisterOptions, Registrar};
+use biequi_core::{Cloud, CloudInput, Error as CoreError, PreparedCloud, RegisterOptions, Registrar};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyValueError};
@@ -149,6 +149,53 @@ fn input<'py>(py: Python<'py>, obj: &Bound<'py, PyAny>, name: &str) -> PyResult<
         ));
     }
     Err(bad())
+}
+
+/// Either cloud of `register`: an array, or a cloud from `Registrar.prepare`.
+enum Side<'py> {
+    Points(Input<'py>),
+    Prepared(Bound<'py, PyPreparedCloud>),
+}
+
+impl Side<'_> {
+    fn cloud(&self) -> CloudInput<'_> {
+        match self {
+            Side::Points(p) => CloudInput::Points(p.points()),
+            Side::Prepared(p) => CloudInput::Prepared(&p.get().inner),
+        }
+    }
+}
+
+fn side<'py>(py: Python<'py>, obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Side<'py>> {
+    match obj.cast::<PyPreparedCloud>() {
+        Ok(p) => Ok(Side::Prepared(p.clone())),
+        Err(_) => input(py, obj, name).map(Side::Points),
+    }
+}
+
+/// A cloud brought once through every stage that depends on it alone. See `biequi.Registrar.prepare`.
+#[pyclass(frozen, module = "biequi._biequi", name = "PreparedCloud")]
+struct PyPreparedCloud {
+    inner: PreparedCloud,
+}
+
+#[pymethods]
+impl PyPreparedCloud {
+    /// Points the model sees (after thinning).
+    #[getter]
+    fn num_points(&self) -> usize {
+        self.inner.frame().points.len()
+    }
+
+    /// Seconds the preparation took.
+    #[getter]
+    fn seconds(&self) -> f64 {
+        self.inner.timings().total
+    }
+
+    fn __repr__(&self) -> String {
+        format!("biequi.PreparedCloud(num_points={})", self.num_points())
+    }
 }
 
 /// A shape as Python prints it: `(5, 2)`, `(6,)`.
@@ -285,11 +332,11 @@ impl PyRegistrar {
         reference: &Bound<'py, PyAny>,
         source: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyDict>> {
-        let x = input(py, reference, "reference")?;
-        let y = input(py, source, "source")?;
+        let x = side(py, reference, "reference")?;
+        let y = side(py, source, "source")?;
         let pool = self.pool(py)?;
-        let (xr, yr) = (x.points(), y.points());
-        let r = detached(py, || pool.install(|| self.inner.register_with(xr, yr, &self.opts)))?
+        let (xr, yr) = (x.cloud(), y.cloud());
+        let r = detached(py, || pool.install(|| self.inner.register_prepared(xr, yr, &self.opts)))?
             .map_err(|e| core_error(py, e))?;
         let k = r.correspondences.len();
         let idx: Vec<i64> = r
@@ -336,6 +383,28 @@ impl PyRegistrar {
         Ok(d)
     }
 
+    /// Prepare `points` for many registrations; `role` ("reference" or "source") names it in errors.
+    #[pyo3(signature = (points, role="reference"))]
+    fn prepare(&self, py: Python<'_>, points: &Bound<'_, PyAny>, role: &str) -> PyResult<PyPreparedCloud> {
+        let role = match role {
+            "reference" => Cloud::Reference,
+            "source" => Cloud::Source,
+            _ => {
+                return Err(raise(
+                    py,
+                    "InputError",
+                    format!("role must be \"reference\" or \"source\", got {role:?}"),
+                ))
+            }
+        };
+        let p = input(py, points, "points")?;
+        let pool = self.pool(py)?;
+        let pr = p.points();
+        let inner = detached(py, || pool.install(|| self.inner.prepare_with(pr, role, &self.opts)))?
+            .map_err(|e| core_error(py, e))?;
+        Ok(PyPreparedCloud { inner })
+    }
+
     /// The model configuration as JSON.
     fn config_json(&self) -> String {
         self.inner.config().to_json()
@@ -380,6 +449,7 @@ fn embedded_weights() -> Option<&'static str> {
 fn _biequi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<PyRegistrar>()?;
+    m.add_class::<PyPreparedCloud>()?;
     m.add_function(wrap_pyfunction!(read_point_cloud, m)?)?;
     m.add_function(wrap_pyfunction!(embedded_weights, m)?)?;
     Ok(())

@@ -168,3 +168,18 @@ def test_voxel_size_scales_every_length(tiny_path, golden):
     big = biequi.Registrar(tiny_path, voxel_size=0.25).register(10 * x, 10 * y)
     np.testing.assert_allclose(big.transform[:3, :3], base.transform[:3, :3], atol=1e-6)
     np.testing.assert_allclose(big.transform[:3, 3], 10 * base.transform[:3, 3], atol=1e-5)
+
+
+def test_prepared_clouds_register_like_arrays(registrar, tiny_path, golden):
+    x, y = golden["ref.points"], golden["src.points"]
+    plain = registrar.register(x, y)
+    px, py = registrar.prepare(x), registrar.prepare(y, role="source")
+    assert isinstance(px, biequi.PreparedCloud) and 0 < px.num_points <= len(x)
+    for a, b in [(px, y), (x, py), (px, py)]:
+        r = registrar.register(a, b)
+        np.testing.assert_array_equal(r.transform, plain.transform)
+        np.testing.assert_array_equal(r.correspondences, plain.correspondences)
+    with pytest.raises(biequi.InputError, match="role"):
+        registrar.prepare(x, role="map")
+    with pytest.raises(biequi.InputError, match="another Registrar"):
+        biequi.Registrar(tiny_path).register(px, y)

@@ -25,8 +25,11 @@ from .errors import BiequiError, InputError, PointCloudFileError, RegistrationEr
 
 __version__: str = _biequi.__version__
 
+PreparedCloud = _biequi.PreparedCloud
+
 __all__ = [
     "Registrar",
+    "PreparedCloud",
     "RegistrationResult",
     "read_point_cloud",
     "register",
@@ -82,6 +85,10 @@ def _array(a: Any) -> Any:
         return np.asarray(a, dtype=np.float64)
     except (TypeError, ValueError):
         return a
+
+
+def _prepared_or_array(a: Any) -> Any:
+    return a if isinstance(a, PreparedCloud) else _array(a)
 
 
 class Registrar:
@@ -141,15 +148,26 @@ class Registrar:
 
     def register(self, reference: Any, source: Any) -> RegistrationResult:
         """Estimate ``T_ref_src`` aligning ``source`` onto ``reference``, both (N, 3) float32 or
-        float64 arrays (any N ≥ a few hundred; they need not overlap fully).
+        float64 arrays (any N ≥ a few hundred; they need not overlap fully) or clouds from
+        :meth:`prepare` (the result is bitwise the same).
 
         Raises:
             InputError: wrong shape or dtype (the message says what it got), NaN/inf, empty or
                 degenerate clouds.
             RegistrationError: too few correspondences to estimate a transform.
         """
-        d = self._native.register(_array(reference), _array(source))
+        d = self._native.register(_prepared_or_array(reference), _prepared_or_array(source))
         return RegistrationResult(**d)
+
+    def prepare(self, points: Any, role: str = "reference") -> PreparedCloud:
+        """Run every stage that depends on ``points`` alone (thinning, pyramid, features, normals) once,
+        for many :meth:`register` calls: a map registered against many scans, say. ``role``
+        (``"reference"`` or ``"source"``) only names the cloud in errors. Only this registrar can use it.
+
+        Raises:
+            InputError: as :meth:`register` for a bad cloud.
+        """
+        return self._native.prepare(_array(points), role)
 
     @property
     def config(self) -> Dict[str, Any]:

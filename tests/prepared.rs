@@ -1,0 +1,76 @@
+//! `Registrar::prepare_with` + `register_prepared` give bitwise the plain call's result for every mix of
+//! prepared and raw clouds, reuse one prepared cloud across calls and roles, and refuse a prepared cloud
+//! made with other options.
+
+use biequi::synthetic::room_pair;
+use biequi::{Cloud, Error, ModelConfig, ModelWeights, RegisterOptions, Registrar, Registration};
+
+/// The result without its timings, which differ from run to run.
+fn untimed(r: Result<Registration, Error>) -> Result<Registration, String> {
+    r.map(|mut r| {
+        r.timings = Default::default();
+        r
+    })
+    .map_err(|e| e.to_string())
+}
+
+#[test]
+fn prepared_clouds_register_bitwise_like_raw_ones() {
+    let reg = Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 5)).unwrap();
+    let (x, y) = room_pair(60_000, 4);
+    for opts in [
+        RegisterOptions::default().with_threads(2),
+        RegisterOptions::default()
+            .with_threads(1)
+            .with_max_points(0)
+            .with_voxel_size(0.03),
+        RegisterOptions::default().with_threads(2).with_refine_iterations(0),
+    ] {
+        let plain = untimed(reg.register_with(&x, &y, &opts));
+        assert!(plain.is_ok(), "{plain:?}");
+        let px = reg.prepare_with(&x, Cloud::Reference, &opts).unwrap();
+        let py = reg.prepare_with(&y, Cloud::Source, &opts).unwrap();
+        assert!(px.timings().total > 0.0 && px.timings().subsample > 0.0);
+        assert_eq!(
+            untimed(reg.register_prepared(&px, &y, &opts)),
+            plain,
+            "prepared reference"
+        );
+        assert_eq!(untimed(reg.register_prepared(&x, &py, &opts)), plain, "prepared source");
+        assert_eq!(untimed(reg.register_prepared(&px, &py, &opts)), plain, "both prepared");
+        // again, and with the roles swapped: the cached stages are not changed by use
+        assert_eq!(untimed(reg.register_prepared(&px, &py, &opts)), plain, "reused");
+        let swapped = untimed(reg.register_with(&y, &x, &opts));
+        assert_eq!(
+            untimed(reg.register_prepared(&py, &px, &opts)),
+            swapped,
+            "roles swapped"
+        );
+    }
+}
+
+#[test]
+fn a_cloud_prepared_with_other_options_is_refused() {
+    let reg = Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 5)).unwrap();
+    let (x, y) = room_pair(20_000, 4);
+    let px = reg.prepare(&x, Cloud::Reference).unwrap();
+    for opts in [
+        RegisterOptions::default().with_max_points(1000),
+        RegisterOptions::default().with_voxel_size(0.05),
+    ] {
+        match reg.register_prepared(&px, &y, &opts) {
+            Err(Error::InvalidOptions(m)) => assert!(m.contains("prepared reference"), "{m}"),
+            other => panic!("expected InvalidOptions, got {:?}", other.map(|r| r.t_ref_src)),
+        }
+    }
+    let other = Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 6)).unwrap();
+    match other.register_prepared(&px, &y, &RegisterOptions::default()) {
+        Err(Error::InvalidOptions(m)) => assert!(m.contains("another Registrar"), "{m}"),
+        other => panic!("expected InvalidOptions, got {:?}", other.map(|r| r.t_ref_src)),
+    }
+    // the errors of preparation name the role given
+    match reg.prepare(&[], Cloud::Source) {
+        Err(Error::EmptyCloud { cloud }) => assert_eq!(cloud, Cloud::Source),
+        other => panic!("expected EmptyCloud, got {:?}", other.map(|p| p.frame().points.len())),
+    }
+}
