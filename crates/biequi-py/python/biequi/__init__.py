@@ -37,9 +37,11 @@ LOCAL_WORKERS: int = 2
 """Default of ``register_many(workers=)`` without a Dask client: pairs in flight at once on local threads.
 They share the registrar's thread pool, so a second pair only fills the gaps the first leaves (reading
 files, the engine's serial stretches); more add nothing on top."""
+PreparedCloud = _biequi.PreparedCloud
 
 __all__ = [
     "Registrar",
+    "PreparedCloud",
     "RegistrationResult",
     "read_point_cloud",
     "register",
@@ -123,6 +125,11 @@ def _points(obj: Any, name: str) -> np.ndarray:
         raise MemoryError(f"{name}: no memory for a contiguous {np.dtype(want)} copy of the {got} array") from None
 
 
+def _cloud(obj: Any, name: str) -> Any:
+    """A cloud from :meth:`Registrar.prepare` as it is, anything else through :func:`_points`."""
+    return obj if isinstance(obj, PreparedCloud) else _points(obj, name)
+
+
 class Registrar:
     """A loaded model. Create once, call :meth:`register` many times (thread-safe; the GIL is released
     while it works, and it stays usable in processes forked from this one). It pickles, carrying its
@@ -188,9 +195,10 @@ class Registrar:
 
     def register(self, reference: Any, source: Any) -> RegistrationResult:
         """Estimate ``T_ref_src`` aligning ``source`` onto ``reference``, both (N, 3) arrays of
-        coordinates (any N ≥ a few hundred; they need not overlap fully). C-contiguous float64 arrays are
-        read in place; float32 is widened, integers and float16 become float64, and any other
-        layout (strided, Fortran order, big-endian, unaligned) is copied first.
+        coordinates (any N ≥ a few hundred; they need not overlap fully) or clouds from :meth:`prepare`
+        (the result is bitwise the same). C-contiguous float64 arrays are read in place; float32 is
+        widened, integers and float16 become float64, and any other layout (strided, Fortran order,
+        big-endian, unaligned) is copied first.
 
         Raises:
             InputError: wrong shape (the message says what it got), NaN/inf, empty or degenerate clouds.
@@ -198,7 +206,7 @@ class Registrar:
             RegistrationError: too few correspondences to estimate a transform.
             MemoryError: a layout that needs a copy does not fit in memory.
         """
-        d = self._native.register(_points(reference, "reference"), _points(source, "source"))
+        d = self._native.register(_cloud(reference, "reference"), _cloud(source, "source"))
         return RegistrationResult(**d)
 
     def register_many(
@@ -233,6 +241,16 @@ class Registrar:
         if workers is not None:
             raise InputError("workers= is for local threads; a Dask client runs pairs on its own workers")
         return _register_on_dask(self, items, client, return_exceptions)
+
+    def prepare(self, points: Any, role: str = "reference") -> PreparedCloud:
+        """Run every stage that depends on ``points`` alone (thinning, pyramid, features, normals) once,
+        for many :meth:`register` calls: a map registered against many scans, say. ``role``
+        (``"reference"`` or ``"source"``) only names the cloud in errors. Only this registrar can use it.
+
+        Raises:
+            InputError: as :meth:`register` for a bad cloud.
+        """
+        return self._native.prepare(_points(points, "points"), role)
 
     @property
     def config(self) -> Dict[str, Any]:
