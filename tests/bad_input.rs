@@ -243,6 +243,20 @@ fn bad_weight_files() {
         err(ModelWeights::serialize_raw(&t, m)),
         WeightsError::MissingMetadata("config")
     ));
+    // A confidence model is optional, but checked when present.
+    assert!(Registrar::new(&ModelWeights::serialize_raw(&t, meta(&cfg)))
+        .unwrap()
+        .confidence_model()
+        .is_none());
+    let mut m = meta(&cfg);
+    m.insert(
+        "confidence".into(),
+        "{\"version\": 7, \"bias\": 0, \"features\": []}".into(),
+    );
+    assert!(matches!(
+        err(ModelWeights::serialize_raw(&t, m)),
+        WeightsError::Confidence(msg) if msg.contains("version 7")
+    ));
     let mut m = meta(&cfg);
     m.insert("config".into(), "{\"voxel_size\": 0.025}".into());
     assert!(matches!(

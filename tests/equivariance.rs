@@ -1,10 +1,10 @@
 //! Exact bi-equivariance of the whole engine (the seed paper's 54-pose protocol plus random SE(3) pose
 //! pairs): moving the reference by T1 and the source by T2 must turn the estimate T into T1·T·T2⁻¹ with
-//! identical correspondences.
+//! identical correspondences, and leave the signals and the confidence as they were (to 1e-6).
 
 mod common;
 
-use biequi::{ModelConfig, ModelWeights, RegisterOptions, Registrar, Registration, Rigid, SplitMix64};
+use biequi::{ModelConfig, RegisterOptions, Registrar, Registration, Rigid, SplitMix64};
 use common::*;
 
 #[derive(Default)]
@@ -16,7 +16,12 @@ struct Worst {
     reordered: usize,
     /// poses whose correspondence set differed (a float32 near-tie flipped)
     changed: usize,
+    /// largest difference of a signal or the confidence
+    confidence: f64,
 }
+
+/// How far a pose may move a signal or the confidence.
+const CONFIDENCE_TOLERANCE: f64 = 1e-6;
 
 /// How strictly correspondences must agree.
 #[derive(Clone, Copy, PartialEq)]
@@ -79,6 +84,14 @@ fn check_pose(
     worst.rot = worst.rot.max(dr);
     worst.trans = worst.trans.max(dt);
     assert!(dr <= 1e-3 && dt <= 1e-3, "{what}: deviation {dr:.3e} rad, {dt:.3e} m");
+    let dc = confidence_deviation(&r, base);
+    worst.confidence = worst.confidence.max(dc);
+    assert!(
+        dc <= CONFIDENCE_TOLERANCE,
+        "{what}: signals or confidence moved by {dc:.3e}: {:?} vs {:?}",
+        (r.confidence, r.signals),
+        (base.confidence, base.signals)
+    );
 }
 
 /// The protocol on one pair; returns the worst deviations.
@@ -145,11 +158,13 @@ fn protocol(
         );
     }
     eprintln!(
-        "{name}: {} poses, {} correspondences, worst deviation {:.3e} rad, {:.3e} m; {} reordered, {} changed",
+        "{name}: {} poses, {} correspondences, worst deviation {:.3e} rad, {:.3e} m, confidence {:.3} ± {:.1e}; {} reordered, {} changed",
         w.poses,
         base.correspondences.len(),
         w.rot,
         w.trans,
+        base.confidence.unwrap_or(f64::NAN),
+        w.confidence,
         w.reordered,
         w.changed
     );
@@ -164,7 +179,7 @@ fn protocol(
 
 #[test]
 fn equivariance_tiny_generated_pair() {
-    let reg = Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 3)).unwrap();
+    let reg = random_registrar_with_confidence(&ModelConfig::tiny(), 3);
     let (x, y) = room_pair(12_000, 7);
     // Every input point. With the default thinning this random model's result on this pair is unstable: its
     // LGR hypotheses all score about 9 inliers, and under one rotation (source, rotation 7) the identical
@@ -179,7 +194,7 @@ fn equivariance_tiny_generated_pair() {
 
 #[test]
 fn equivariance_small_generated_pair() {
-    let reg = Registrar::new(&ModelWeights::random(&ModelConfig::small(), 3)).unwrap();
+    let reg = random_registrar_with_confidence(&ModelConfig::small(), 3);
     let (x, y) = room_pair_radius(12_000, 8, 1.8);
     // `small` has ~10⁵ coarse scores whose float32 near-ties (relative gaps ~1e-7) can swap under a
     // rotation's rounding; see the module docs of the report. Identical on ≥ 90 % of poses.
@@ -201,7 +216,7 @@ fn equivariance_real_3dmatch_pairs() {
         eprintln!("SKIP equivariance on real pairs: ../shared/data/3dmatch not present");
         return;
     }
-    let reg = Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 3)).unwrap();
+    let reg = random_registrar_with_confidence(&ModelConfig::tiny(), 3);
     // Full protocol on the first pair; BIEQUI_FULL_EQUIVARIANCE=1 runs it on every pair.
     let all = std::env::var("BIEQUI_FULL_EQUIVARIANCE").is_ok();
     for (i, (name, x, y, _)) in pairs.iter().enumerate() {

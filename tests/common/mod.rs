@@ -129,3 +129,45 @@ pub fn shared_pairs(dataset: &str) -> Vec<RealPair> {
     }
     out
 }
+
+/// A seeded random model of `config` whose weight file carries a confidence model on every signal, with
+/// weights small enough that the probability stays away from 0 and 1, where it would hide differences.
+pub fn random_registrar_with_confidence(config: &biequi::ModelConfig, seed: u64) -> Registrar {
+    use biequi::confidence::{ConfidenceModel, Feature, Transform, CONFIDENCE_VERSION, METADATA_KEY};
+    let model = ConfidenceModel {
+        version: CONFIDENCE_VERSION,
+        bias: -0.5,
+        features: biequi::Signals::NAMES
+            .iter()
+            .enumerate()
+            .map(|(k, name)| Feature {
+                signal: name.to_string(),
+                transform: Transform::Log1p,
+                mean: 0.5,
+                scale: 2.0,
+                weight: if k % 2 == 0 { 0.3 } else { -0.2 },
+            })
+            .collect(),
+        fitted_on: "tests".into(),
+    };
+    let meta = std::collections::HashMap::from([(METADATA_KEY.to_string(), model.to_json())]);
+    let bytes = biequi::ModelWeights::serialize(config, &biequi::ModelWeights::random_tensors(config, seed), meta);
+    Registrar::new(&bytes).expect("random weights with a confidence model load")
+}
+
+/// The largest difference between two registrations' signals and confidences (counts compared exactly:
+/// any difference there is returned as infinity).
+pub fn confidence_deviation(a: &Registration, b: &Registration) -> f64 {
+    let (sa, sb) = (&a.signals, &b.signals);
+    if (sa.correspondences, sa.inlier_count, sa.superpoints) != (sb.correspondences, sb.inlier_count, sb.superpoints) {
+        return f64::INFINITY;
+    }
+    let signals = biequi::Signals::NAMES
+        .iter()
+        .map(|n| (sa.get(n).unwrap() - sb.get(n).unwrap()).abs())
+        .fold(0.0, f64::max);
+    match (a.confidence, b.confidence) {
+        (Some(p), Some(q)) => signals.max((p - q).abs()),
+        _ => f64::INFINITY,
+    }
+}

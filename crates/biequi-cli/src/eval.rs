@@ -157,6 +157,9 @@ pub struct Outcome {
     pub num_correspondences: usize,
     pub seconds: f64,
     pub status: String,
+    /// The registration's signals and confidence (None when it failed).
+    pub signals: Option<biequi_core::Signals>,
+    pub confidence: Option<f64>,
 }
 
 /// Per-scene (or overall) figures, as fractions and units of the input.
@@ -428,7 +431,11 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             let mut w = std::io::BufWriter::new(
                 std::fs::File::create(f).map_err(|e| input_error(format!("{}: {e}", f.display())))?,
             );
-            writeln!(w, "benchmark,scene,reference,source,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,seconds,status")?;
+            writeln!(
+                w,
+                "benchmark,scene,reference,source,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,seconds,status,confidence,verdict,{}",
+                biequi_core::Signals::NAMES.map(|n| format!("signal_{n}")).join(",")
+            )?;
             Some(w)
         }
         None => None,
@@ -438,6 +445,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         ProgressStyle::with_template("{bar:30} {pos}/{len} registrations {msg} [{elapsed_precise} < {eta}]").unwrap(),
     );
     let mut summaries = Vec::new();
+    // (confidence, success) of every registration, for AUROC and calibration error.
+    let mut scored: Vec<(f64, bool)> = Vec::new();
     for (scene, pairs) in &per_scene {
         if pairs.is_empty() {
             continue;
@@ -483,6 +492,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                             num_correspondences: r.correspondences.len(),
                             seconds: r.timings.total,
                             status: "ok".into(),
+                            signals: Some(r.signals),
+                            confidence: r.confidence,
                         }
                     }
                     Err(e @ biequi_core::Error::NoCorrespondences { .. }) => Outcome {
@@ -494,6 +505,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         num_correspondences: 0,
                         seconds: 0.0,
                         status: e.to_string(),
+                        signals: None,
+                        // Nothing registered: certainly not a correct registration.
+                        confidence: reg.confidence_model().map(|_| 0.0),
                     },
                     Err(e) => {
                         return Err(e).with_context(|| {
@@ -504,7 +518,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                 if let Some(w) = csv.as_mut() {
                     writeln!(
                         w,
-                        "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{:.4},{}",
+                        "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{:.4},{},{},{},{}",
                         benchmark,
                         csv_field(scene),
                         csv_field(&pair.reference),
@@ -522,7 +536,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         o.inlier_ratio,
                         o.num_correspondences,
                         o.seconds,
-                        csv_field(&o.status)
+                        csv_field(&o.status),
+                        o.confidence.map_or(String::new(), |p| format!("{p:.6}")),
+                        o.confidence.map_or("", |p| biequi_core::Verdict::of(p).as_str()),
+                        signal_fields(o.signals.as_ref())
                     )?;
                 }
                 row.push(o);
@@ -531,16 +548,27 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             outcomes.push(row);
         }
         summaries.push(summarise(scene, &outcomes));
+        scored.extend(
+            outcomes
+                .iter()
+                .flatten()
+                .filter_map(|o| o.confidence.map(|p| (p, o.success))),
+        );
     }
     pb.finish_and_clear();
     if let Some(mut w) = csv {
         w.flush()?;
     }
     let all = overall(&summaries);
+    let calibration = (!scored.is_empty()).then(|| Calibration {
+        registrations: scored.len(),
+        auroc: metrics::auroc(&scored),
+        ece: metrics::expected_calibration_error(&scored, CALIBRATION_BINS),
+    });
     if a.json {
         let j = serde_json::json!({
             "benchmark": benchmark, "weights": label, "poses": a.poses, "rmse_threshold": rmse,
-            "inlier_radius": radius, "scenes": summaries, "overall": all,
+            "inlier_radius": radius, "scenes": summaries, "overall": all, "confidence": calibration,
         });
         println!("{}", serde_json::to_string_pretty(&j)?);
         return Ok(());
@@ -585,10 +613,38 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         line += &format!(" {:>8.3}", s.seconds_per_registration);
         println!("{line}");
     }
+    match &calibration {
+        Some(c) => println!(
+            "confidence over {} registrations: AUROC {}, ECE ({CALIBRATION_BINS} bins) {}",
+            c.registrations,
+            fmt_num(c.auroc, 3),
+            fmt_num(Some(c.ece), 3)
+        ),
+        None => println!("confidence: - (the weights carry no confidence model)"),
+    }
     if let Some(f) = &a.csv {
         println!("wrote {}", f.display());
     }
     Ok(())
+}
+
+/// Equal-width confidence bins of the expected calibration error.
+pub const CALIBRATION_BINS: usize = 10;
+
+/// How well the confidence separates and predicts success over every registration of a run.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Calibration {
+    pub registrations: usize,
+    /// None when every registration succeeded or every one failed.
+    pub auroc: Option<f64>,
+    pub ece: f64,
+}
+
+/// The signals as CSV fields in [`biequi_core::Signals::NAMES`] order (empty when the registration failed).
+fn signal_fields(s: Option<&biequi_core::Signals>) -> String {
+    biequi_core::Signals::NAMES
+        .map(|n| s.and_then(|s| s.get(n)).map_or(String::new(), |v| format!("{v:.6}")))
+        .join(",")
 }
 
 #[cfg(test)]
@@ -605,6 +661,8 @@ mod tests {
             num_correspondences: 10,
             seconds: 1.0,
             status: "ok".into(),
+            signals: None,
+            confidence: None,
         }
     }
 

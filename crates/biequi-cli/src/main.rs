@@ -1,7 +1,8 @@
 //! `biequi`: global point-cloud registration with BiEquiFormer. Run `biequi --help`.
 //!
 //! Exit codes: 0 success, 2 a usage or input error (a one-line message naming the file and the
-//! problem), 1 anything else (e.g. a registration that found no correspondences).
+//! problem), 3 a registration whose confidence is below `register --min-confidence`, 1 anything else
+//! (e.g. a registration that found no correspondences).
 
 mod eval;
 mod metrics;
@@ -20,7 +21,7 @@ use clap::{Args, Parser, Subcommand};
     name = "biequi",
     version,
     after_help = "\
-Exit codes: 0 success, 2 usage or input error, 1 otherwise.
+Exit codes: 0 success, 2 usage or input error, 3 confidence below --min-confidence, 1 otherwise.
 Point cloud files: .ply (ascii, binary little/big endian), .pcd (ascii, binary), .xyz/.txt/.csv, .npy (N×3)."
 )]
 struct Cli {
@@ -83,15 +84,37 @@ impl std::fmt::Display for InputError {
 
 impl std::error::Error for InputError {}
 
+/// A registration whose confidence is below `--min-confidence` (exit code 3).
+#[derive(Debug)]
+pub struct LowConfidence {
+    pub confidence: f64,
+    pub min: f64,
+}
+
+impl std::fmt::Display for LowConfidence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "confidence {:.3} is below --min-confidence {}",
+            self.confidence, self.min
+        )
+    }
+}
+
+impl std::error::Error for LowConfidence {}
+
 /// Shorthand: an [`InputError`] as an `anyhow::Error`.
 pub fn input_error(msg: impl Into<String>) -> anyhow::Error {
     InputError(msg.into()).into()
 }
 
-/// Exit code of an error: 2 for usage/input errors, 1 otherwise.
+/// Exit code of an error: 2 for usage/input errors, 3 for a low confidence, 1 otherwise.
 fn exit_code(e: &anyhow::Error) -> u8 {
     use biequi_core::Error as E;
     for cause in e.chain() {
+        if cause.is::<LowConfidence>() {
+            return 3;
+        }
         if cause.is::<InputError>() || cause.is::<biequi_io::IoError>() || cause.is::<biequi_core::WeightsError>() {
             return 2;
         }
@@ -198,5 +221,11 @@ mod tests {
         let io = biequi_io::IoError::UnknownFormat { path: "a.bin".into() };
         assert_eq!(exit_code(&anyhow::Error::from(io).context("reading")), 2);
         assert_eq!(exit_code(&anyhow::anyhow!("something else")), 1);
+        let low = LowConfidence {
+            confidence: 0.2,
+            min: 0.5,
+        };
+        assert_eq!(low.to_string(), "confidence 0.200 is below --min-confidence 0.5");
+        assert_eq!(exit_code(&anyhow::Error::from(low)), 3);
     }
 }

@@ -126,6 +126,45 @@ pub fn inv(a: &T4) -> T4 {
     from_m4(&rigid_inverse(&to_m4(a)))
 }
 
+/// Area under the ROC curve of `(score, positive)` pairs: the probability that a random positive scores
+/// above a random negative, ties counting half. None without both classes.
+pub fn auroc(scored: &[(f64, bool)]) -> Option<f64> {
+    let mut v = scored.to_vec();
+    v.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let positives = v.iter().filter(|s| s.1).count();
+    let negatives = v.len() - positives;
+    if positives == 0 || negatives == 0 {
+        return None;
+    }
+    // Sum of the positives' ranks (1-based, ties share their mean rank): Mann–Whitney U.
+    let (mut rank_sum, mut i) = (0.0, 0);
+    while i < v.len() {
+        let j = i + v[i..].iter().take_while(|s| s.0 == v[i].0).count();
+        let mean_rank = (i + 1 + j) as f64 / 2.0;
+        rank_sum += mean_rank * v[i..j].iter().filter(|s| s.1).count() as f64;
+        i = j;
+    }
+    let p = positives as f64;
+    Some((rank_sum - p * (p + 1.0) / 2.0) / (p * negatives as f64))
+}
+
+/// Expected calibration error of `(probability, outcome)` pairs over `bins` equal-width bins of the
+/// probability: the count-weighted mean of |mean probability − success rate| per bin (0 when empty).
+pub fn expected_calibration_error(scored: &[(f64, bool)], bins: usize) -> f64 {
+    let mut sums = vec![(0usize, 0.0, 0.0); bins];
+    for &(p, ok) in scored {
+        let b = ((p * bins as f64) as usize).min(bins - 1);
+        sums[b].0 += 1;
+        sums[b].1 += p;
+        sums[b].2 += ok as u8 as f64;
+    }
+    let n = scored.len().max(1) as f64;
+    sums.iter()
+        .filter(|s| s.0 > 0)
+        .map(|&(_, p, k)| (p - k).abs() / n)
+        .sum()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -211,5 +250,26 @@ mod tests {
             ),
             0.5
         );
+    }
+
+    #[test]
+    fn auroc_counts_ordered_pairs_and_ties_half() {
+        assert_eq!(auroc(&[(0.9, true), (0.1, false)]), Some(1.0));
+        assert_eq!(auroc(&[(0.1, true), (0.9, false)]), Some(0.0));
+        assert_eq!(auroc(&[(0.5, true), (0.5, false)]), Some(0.5));
+        // 2 positives × 2 negatives: 3 of 4 pairs ordered, the tie with 0.4 counts half.
+        let s = [(0.8, true), (0.4, true), (0.4, false), (0.2, false)];
+        assert_eq!(auroc(&s), Some(3.5 / 4.0));
+        assert_eq!(auroc(&[(0.3, true)]), None);
+    }
+
+    #[test]
+    fn calibration_error_of_binned_probabilities() {
+        // Bin [0.2, 0.3): mean 0.25, 1 of 2 right → |0.25 − 0.5|; bin [0.9, 1]: 1.0 and right → 0.
+        let s = [(0.2, true), (0.3 - 1e-9, false), (1.0, true)];
+        let e = expected_calibration_error(&s, 10);
+        assert!((e - 2.0 / 3.0 * (0.5 - (0.5 - 1e-9) / 2.0)).abs() < 1e-12, "{e}");
+        let e = expected_calibration_error(&[(0.7, true), (0.7, false), (0.7, true)], 10);
+        assert!((e - (0.7 - 2.0 / 3.0)).abs() < 1e-12, "{e}");
     }
 }

@@ -189,6 +189,8 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
                 "verify_hypotheses": biequi_core::VERIFY_HYPOTHESES,
                 "refine_iterations": biequi_core::REFINE_ITERATIONS,
                 "threads": threads,
+                "registered_confidence": biequi_core::confidence::REGISTERED_CONFIDENCE,
+                "no_overlap_confidence": biequi_core::confidence::NO_OVERLAP_CONFIDENCE,
             },
             "eval": { "benchmark": "3DMatch", "poses": 1, "rmse_threshold": e.rmse, "inlier_radius": e.inlier_radius },
             "model": cfg,
@@ -229,6 +231,14 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
     println!(
         "threads = {:<21} # all cores (--threads); results do not depend on it",
         threads
+    );
+    println!(
+        "registered_confidence = {:<7} # verdict `registered` at or above this confidence",
+        biequi_core::confidence::REGISTERED_CONFIDENCE
+    );
+    println!(
+        "no_overlap_confidence = {:<7} # verdict `no_overlap` below it; `uncertain` in between",
+        biequi_core::confidence::NO_OVERLAP_CONFIDENCE
     );
     println!("[eval]");
     println!("benchmark = \"3DMatch\"             # or \"3DLoMatch\" (--benchmark)");

@@ -36,6 +36,16 @@ pub struct RegisterArgs {
     /// Ground-truth T_ref_src (4×4 text file): also print the rotation and translation errors.
     #[arg(long, value_name = "FILE")]
     gt: Option<PathBuf>,
+    /// Exit with code 3 when the confidence is below P (the transform is still printed and flagged).
+    #[arg(long, value_name = "P", value_parser = parse_probability)]
+    min_confidence: Option<f64>,
+}
+
+fn parse_probability(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(p) if (0.0..=1.0).contains(&p) => Ok(p),
+        _ => Err(format!("{s}: a probability in [0, 1]")),
+    }
 }
 
 /// Read a cloud and drop non-finite points (organised PCD files mark holes with NaN), saying so.
@@ -103,6 +113,11 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let gt = a.gt.as_deref().map(biequi_io::read_transform).transpose()?;
     let (reg, label) = crate::model::load(a.model.weights.as_deref())?;
+    if a.min_confidence.is_some() && reg.confidence_model().is_none() {
+        return Err(crate::input_error(format!(
+            "--min-confidence: the weights ({label}) carry no confidence model"
+        )));
+    }
     let load_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     let x = read_cloud(&a.reference, a.json)?;
@@ -123,6 +138,10 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
         biequi_io::write_ply(f, &pts, Some(&colors))?;
     }
     let gt_err = gt.map(|g| (metrics::rre_deg(&g, &t), metrics::rte(&g, &t)));
+    let below = match (a.min_confidence, r.confidence) {
+        (Some(min), Some(p)) if p < min => Some(crate::LowConfidence { confidence: p, min }),
+        _ => None,
+    };
     if a.json {
         let j = serde_json::json!({
             "reference": { "path": a.reference, "points": x.len() },
@@ -133,6 +152,10 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
             "inlier_count": r.inlier_count,
             "inlier_ratio": r.inlier_ratio,
             "num_superpoints": r.num_superpoints,
+            "confidence": r.confidence,
+            "verdict": r.verdict,
+            "below_min_confidence": below.is_some(),
+            "signals": r.signals,
             "timings": timings_json(&r.timings),
             "read_seconds": read_s,
             "load_seconds": load_s,
@@ -171,6 +194,17 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
             read_s,
             load_s
         );
+        match (r.confidence, r.verdict) {
+            (Some(p), Some(v)) => println!(
+                "confidence    {p:.3} ({v}){}",
+                if below.is_some() {
+                    "  BELOW --min-confidence"
+                } else {
+                    ""
+                }
+            ),
+            _ => println!("confidence    - (the weights carry no confidence model)"),
+        }
         println!("weights       {label}");
         if let Some((rre, rte)) = gt_err {
             println!("vs gt         rotation error {rre:.3}°, translation error {rte:.4} (input units)");
@@ -182,5 +216,8 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
             println!("wrote         {} (reference blue, aligned source orange)", f.display());
         }
     }
-    Ok(())
+    match below {
+        Some(e) => Err(e.into()),
+        None => Ok(()),
+    }
 }

@@ -462,3 +462,99 @@ fn synth_print_config() {
     assert_eq!(j["seed"], 2_000_000);
     assert_eq!(biequi(&["synth"]).status.code(), Some(2));
 }
+
+/// The tiny golden model with a confidence model of constant probability σ(`bias`) (one zero-weight input).
+fn tiny_with_confidence(dir: &Path, bias: f64) -> PathBuf {
+    let (tensors, mut meta) = biequi_core::weights::read_any(&std::fs::read(tiny()).unwrap()).unwrap();
+    let tensors = tensors
+        .into_iter()
+        .map(|(k, t)| {
+            let data = t.data.iter().map(|&v| v as f32).collect();
+            (k, biequi_core::weights::Tensor { shape: t.shape, data })
+        })
+        .collect();
+    let model = format!(
+        r#"{{"version": 1, "bias": {bias}, "features": [{{"signal": "inlier_ratio", "transform": "identity", "mean": 0, "scale": 1, "weight": 0}}]}}"#
+    );
+    meta.insert("confidence".into(), model);
+    let path = dir.join("tiny-confidence.safetensors");
+    std::fs::write(&path, biequi_core::ModelWeights::serialize_raw(&tensors, meta)).unwrap();
+    path
+}
+
+#[test]
+fn min_confidence_exits_3_and_still_prints_the_transform() {
+    let d = tempfile::tempdir().unwrap();
+    let (rp, sp, _) = write_pair(d.path());
+    let (w, plain) = (tiny_with_confidence(d.path(), -5.0), tiny());
+    let o = model_alone(&[
+        "register",
+        s(&rp),
+        s(&sp),
+        "--weights",
+        s(&w),
+        "--json",
+        "--min-confidence",
+        "0.5",
+    ]);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    assert!(stderr(&o).contains("below --min-confidence 0.5"), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("the result is still printed");
+    let p = j["confidence"].as_f64().unwrap();
+    assert!((p - 1.0 / (1.0 + 5f64.exp())).abs() < 1e-12, "{p}");
+    assert_eq!(
+        (j["verdict"].as_str(), j["below_min_confidence"].as_bool()),
+        (Some("no_overlap"), Some(true))
+    );
+    assert!(j["t_ref_src"].is_array() && j["signals"]["inlier_ratio"].is_number());
+    let o = model_alone(&[
+        "register",
+        s(&rp),
+        s(&sp),
+        "--weights",
+        s(&w),
+        "--min-confidence",
+        "0.001",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("confidence    0.007 (no_overlap)"));
+    // Weights without a confidence model cannot honour the flag; a probability outside [0, 1] is a usage error.
+    let o = model_alone(&[
+        "register",
+        s(&rp),
+        s(&sp),
+        "--weights",
+        s(&plain),
+        "--min-confidence",
+        "0.5",
+    ]);
+    input_error(&o, &["--min-confidence", "no confidence model"]);
+    assert_eq!(
+        biequi(&["register", s(&rp), s(&sp), "--min-confidence", "2"])
+            .status
+            .code(),
+        Some(2)
+    );
+}
+
+#[test]
+fn eval_reports_confidence_columns_and_calibration() {
+    let d = tempfile::tempdir().unwrap();
+    layout(d.path());
+    let w = tiny_with_confidence(d.path(), 0.0);
+    let csv = d.path().join("out.csv");
+    let o = model_alone(&["eval", s(d.path()), "--weights", s(&w), "--csv", s(&csv)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8(o.stdout).unwrap();
+    // One successful pair: AUROC needs both outcomes; ECE is |0.5 − 1|.
+    assert!(
+        out.contains("confidence over 1 registrations: AUROC -, ECE (10 bins) 0.500"),
+        "{out}"
+    );
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    let head: Vec<&str> = rows.lines().next().unwrap().split(',').collect();
+    let row: Vec<&str> = rows.lines().nth(1).unwrap().split(',').collect();
+    let col = |name: &str| row[head.iter().position(|h| *h == name).unwrap()];
+    assert_eq!((col("confidence"), col("verdict")), ("0.500000", "registered"));
+    assert!(col("signal_overlap").parse::<f64>().unwrap() > 0.0);
+}

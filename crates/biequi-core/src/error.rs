@@ -64,6 +64,9 @@ pub enum WeightsError {
     /// The `config` JSON does not parse or is inconsistent.
     #[error("invalid model config: {0}")]
     Config(String),
+    /// The `confidence` JSON does not parse or is inconsistent (see [`crate::confidence::ConfidenceModel`]).
+    #[error("invalid confidence model: {0}")]
+    Confidence(String),
     /// A tensor the model needs is not in the file.
     #[error("missing tensor `{name}`")]
     MissingTensor {

@@ -19,6 +19,8 @@ pub struct LgrResult {
     /// first is `transform`. The engine's verification stage ([`crate::refine::verify`]) chooses among the
     /// leading ones.
     pub candidates: Vec<Rigid>,
+    /// The inlier count of each of `candidates` (descending).
+    pub inlier_counts: Vec<usize>,
 }
 
 /// Whether the correspondence (x, y) lies within `radius` under `t` (`‖t·y − x‖ < radius`): the one inlier
@@ -99,6 +101,7 @@ pub fn local_to_global(
         transform: t,
         inliers,
         winner,
+        inlier_counts: ranked.iter().map(|r| r.1).collect(),
         candidates: ranked.into_iter().map(|(_, _, t)| t).collect(),
     })
 }

@@ -28,6 +28,7 @@
 #![warn(missing_docs)]
 
 pub mod backbone;
+pub mod confidence;
 pub mod config;
 pub mod error;
 pub mod geometry;
@@ -42,6 +43,7 @@ pub mod tensor;
 pub mod transformer;
 pub mod weights;
 
+pub use confidence::{ConfidenceModel, Signals, Verdict};
 pub use config::ModelConfig;
 pub use error::{Cloud, Degeneracy, Error, Result, WeightsError};
 pub use geometry::{Point, Rigid};

@@ -152,19 +152,38 @@ impl<'a> DenseFeatures<'a> {
     /// rewards any surface laid on any other (a wall slid along a wall); agreement also asks that the
     /// points it pairs look alike to the model.
     pub fn agreement(&self, source: &[Point], t: &Rigid, radius: f64) -> f64 {
-        let d = self.dim;
-        pairs_within(&self.reference, source, t, radius)
-            .1
-            .iter()
-            .map(|&(i, j)| {
-                let (a, b) = (
-                    &self.source_features[i * d..(i + 1) * d],
-                    &self.reference_features[j * d..(j + 1) * d],
-                );
-                a.iter().zip(b).map(|(x, y)| (x * y) as f64).sum::<f64>()
-            })
-            .sum()
+        self.compare(source, t, radius).agreement
     }
+
+    /// How `t` lays the dense `source` onto the dense reference: the source points it moves within
+    /// `radius` of a reference point, their squared distances and their feature agreement.
+    pub fn compare(&self, source: &[Point], t: &Rigid, radius: f64) -> Comparison {
+        let d = self.dim;
+        let moved: Vec<Point> = source.iter().map(|p| t.apply(p)).collect();
+        let mut c = Comparison::default();
+        for (i, nn) in nearest_within(&self.reference, &moved, radius).into_iter().enumerate() {
+            let Some((d2, j)) = nn else { continue };
+            let (a, b) = (
+                &self.source_features[i * d..(i + 1) * d],
+                &self.reference_features[j * d..(j + 1) * d],
+            );
+            c.pairs += 1;
+            c.squared_distance += d2;
+            c.agreement += a.iter().zip(b).map(|(x, y)| (x * y) as f64).sum::<f64>();
+        }
+        c
+    }
+}
+
+/// What [`DenseFeatures::compare`] measures of one transform.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Comparison {
+    /// Source points within the radius of a reference point.
+    pub pairs: usize,
+    /// Sum of their squared distances to that point.
+    pub squared_distance: f64,
+    /// Sum of the cosine similarities of their features ([`DenseFeatures::agreement`]).
+    pub agreement: f64,
 }
 
 /// Relative margin within which two feature agreements count as a tie. The features are float32 and pass
@@ -172,11 +191,25 @@ impl<'a> DenseFeatures<'a> {
 /// two candidates that agree equally (an untrained model's nearly constant features) could swap with the pose.
 pub const AGREEMENT_TIE: f64 = 1e-4;
 
+/// The outcome of [`verify`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Verified {
+    /// The winner after its short ICP.
+    pub transform: Rigid,
+    /// Index of the winner among the candidates.
+    pub winner: usize,
+    /// Every candidate after its short ICP, in the candidates' order.
+    pub refined: Vec<Rigid>,
+    /// The feature agreement of each of `refined`.
+    pub agreements: Vec<f64>,
+}
+
 /// Choose among `candidates` (best first): every candidate gets [`VERIFY_ICP_ITERATIONS`] of [`icp`] within
 /// `radius`, then the earliest candidate whose feature [`DenseFeatures::agreement`] at `pair_radius` comes
 /// within [`AGREEMENT_TIE`] of the largest wins. `source`: the source's dense points, the rows of
-/// `features`' source features. Returns the winner after its ICP, or None without candidates.
-/// Correspondences rank the candidates; the clouds and their features decide between the few best.
+/// `features`' source features. Returns the winner after its ICP and every candidate's score, or None
+/// without candidates. Correspondences rank the candidates; the clouds and their features decide between
+/// the few best.
 pub fn verify(
     reference: &Surface<'_>,
     source: &[Point],
@@ -184,19 +217,25 @@ pub fn verify(
     candidates: &[Rigid],
     radius: f64,
     pair_radius: f64,
-) -> Option<Rigid> {
-    let scored: Vec<(f64, Rigid)> = candidates
+) -> Option<Verified> {
+    let refined: Vec<Rigid> = candidates
         .iter()
-        .map(|c| {
-            let t = icp(reference, source, c, radius, VERIFY_ICP_ITERATIONS);
-            (features.agreement(source, &t, pair_radius), t)
-        })
+        .map(|c| icp(reference, source, c, radius, VERIFY_ICP_ITERATIONS))
         .collect();
-    let best = scored.iter().map(|(s, _)| *s).fold(f64::NEG_INFINITY, f64::max);
-    scored
-        .into_iter()
-        .find(|(s, _)| *s >= best - AGREEMENT_TIE * best.abs())
-        .map(|(_, t)| t)
+    let agreements: Vec<f64> = refined
+        .iter()
+        .map(|t| features.agreement(source, t, pair_radius))
+        .collect();
+    let best = agreements.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let winner = agreements
+        .iter()
+        .position(|&s| s >= best - AGREEMENT_TIE * best.abs())?;
+    Some(Verified {
+        transform: refined[winner],
+        winner,
+        refined,
+        agreements,
+    })
 }
 
 #[cfg(test)]
@@ -252,7 +291,9 @@ mod tests {
         let wrong = rotation([0.0, 0.0, 1.0], 90.0, [0.4, 0.0, 0.0]);
         let near = rotation([0.3, -0.5, 0.8], 4.0, [0.05, -0.03, 0.02]);
         // Ranked first by the correspondences, the wrong candidate still loses.
-        let got = verify(&index, &y, &features, &[wrong, near], 0.1, 0.025).unwrap();
+        let verified = verify(&index, &y, &features, &[wrong, near], 0.1, 0.025).unwrap();
+        let got = verified.transform;
+        assert_eq!((verified.winner, verified.agreements.len()), (1, 2));
         assert!(rotation_error(&got, &Rigid::identity()) < 0.2f64.to_radians());
         assert!(got.t.norm() < 0.01);
         let agreement = |t: &Rigid| features.agreement(&y, t, 0.025);

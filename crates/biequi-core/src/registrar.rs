@@ -3,6 +3,7 @@
 use std::path::Path;
 use std::time::Instant;
 
+use crate::confidence::{measure, ConfidenceModel, Evidence, Signals, Verdict};
 use crate::error::{Cloud, Degeneracy, Error, Result, WeightsError};
 use crate::geometry::{centroid, covariance_eigenvalues, thin, Point, Rigid};
 use crate::lgr::is_inlier;
@@ -143,6 +144,14 @@ pub struct Registration {
     pub inlier_ratio: f64,
     /// Superpoints of reference and source.
     pub num_superpoints: [usize; 2],
+    /// What the engine measured of its own answer; pose-invariant.
+    pub signals: Signals,
+    /// The probability that `t_ref_src` meets the 3DMatch criterion (RMSE below 0.2 m at model scale),
+    /// from the weight file's calibrated [`ConfidenceModel`]; None when the file has none. Calibrated for
+    /// the default options.
+    pub confidence: Option<f64>,
+    /// [`Verdict::of`] the confidence at the default thresholds; None without a confidence.
+    pub verdict: Option<Verdict>,
     /// Seconds per stage.
     pub timings: Timings,
 }
@@ -177,6 +186,7 @@ impl Registration {
 #[derive(Debug, Clone)]
 pub struct Registrar {
     model: Model,
+    confidence: Option<ConfidenceModel>,
 }
 
 /// A cloud after checks, centring, scaling and thinning: the model frame that
@@ -251,8 +261,9 @@ impl Registrar {
         Self::new(&std::fs::read(path)?)
     }
 
-    /// Load weights from safetensors bytes: checks metadata, every tensor's shape and dtype, and rejects
-    /// files with tensors the model never uses ([`WeightsError::UnusedTensors`]).
+    /// Load weights from safetensors bytes: checks metadata (the confidence model too, when the file has
+    /// one), every tensor's shape and dtype, and rejects files with tensors the model never uses
+    /// ([`WeightsError::UnusedTensors`]).
     pub fn new(bytes: &[u8]) -> Result<Self> {
         let w = ModelWeights::from_bytes(bytes)?;
         let model = Model::new(&w.config, w.store.root())?;
@@ -260,12 +271,20 @@ impl Registrar {
         if !unused.is_empty() {
             return Err(WeightsError::UnusedTensors { names: unused }.into());
         }
-        Ok(Self { model })
+        Ok(Self {
+            model,
+            confidence: w.confidence,
+        })
     }
 
     /// The model's configuration.
     pub fn config(&self) -> &ModelConfig {
         &self.model.config
+    }
+
+    /// The calibrated confidence model of the weight file, if it has one.
+    pub fn confidence_model(&self) -> Option<&ConfidenceModel> {
+        self.confidence.as_ref()
     }
 
     /// The network (for research use of the pieces).
@@ -352,38 +371,36 @@ impl Registrar {
         let (trace, lgr) = self.model.run(&x.points, &y.points, &params, &mut timings)?;
         let lgr = lgr?;
         let t = Instant::now();
+        let dl = cfg.dense_level;
+        let [rt, st] = &trace.clouds;
+        // Source: its dense level (a third of the points); reference: every point the model saw.
+        let dense = &st.pyramid.points[dl];
+        let features = DenseFeatures::new(
+            &rt.pyramid.points[dl],
+            &rt.fine_features,
+            &st.fine_features,
+            cfg.fine_dim(),
+        );
+        let mut verified = None;
         let t_model = match opts.refine_iterations.unwrap_or(REFINE_ITERATIONS) {
             0 => lgr.transform,
-            // Source: its dense level (a third of the points); reference: every point the model saw.
             n => {
-                let dl = cfg.dense_level;
-                let [rt, st] = &trace.clouds;
-                let dense = &st.pyramid.points[dl];
                 let surface = Surface::new(&x.points);
                 let m = opts
                     .verify_hypotheses
                     .unwrap_or(VERIFY_HYPOTHESES)
                     .min(lgr.candidates.len());
-                let start = match m {
-                    0 | 1 => lgr.transform,
-                    m => {
-                        let features = DenseFeatures::new(
-                            &rt.pyramid.points[dl],
-                            &rt.fine_features,
-                            &st.fine_features,
-                            cfg.fine_dim(),
-                        );
-                        verify(
-                            &surface,
-                            dense,
-                            &features,
-                            &lgr.candidates[..m],
-                            acceptance,
-                            cfg.voxel_size,
-                        )
-                        .unwrap_or(lgr.transform)
-                    }
-                };
+                if m > 1 {
+                    verified = verify(
+                        &surface,
+                        dense,
+                        &features,
+                        &lgr.candidates[..m],
+                        acceptance,
+                        cfg.voxel_size,
+                    );
+                }
+                let start = verified.as_ref().map_or(lgr.transform, |v| v.transform);
                 icp(&surface, dense, &start, acceptance, n)
             }
         };
@@ -396,7 +413,6 @@ impl Registrar {
             r,
             t: cx - r * cy + t_model.t / scale,
         };
-        let dl = cfg.dense_level;
         let ix = &trace.clouds[0].pyramid.indices[dl];
         let iy = &trace.clouds[1].pyramid.indices[dl];
         let correspondences: Vec<Correspondence> = trace
@@ -417,16 +433,33 @@ impl Registrar {
             .collect();
         let inlier_count = correspondences.iter().filter(|c| c.inlier).count();
         let l = cfg.num_levels - 1;
+        let num_superpoints = [
+            trace.clouds[0].pyramid.indices[l].len(),
+            trace.clouds[1].pyramid.indices[l].len(),
+        ];
+        let signals = measure(&Evidence {
+            dense_source: dense,
+            features: &features,
+            transform: &t_model,
+            lgr: &lgr,
+            verified: verified.as_ref(),
+            inlier_count,
+            correspondences: correspondences.len(),
+            superpoints: num_superpoints,
+            acceptance_radius: acceptance,
+            pair_radius: cfg.voxel_size,
+        });
+        let confidence = self.confidence.as_ref().map(|m| m.confidence(&signals));
         timings.total = t_all.elapsed().as_secs_f64();
         let reg = Registration {
             t_ref_src: rigid.to_array(),
             inlier_ratio: inlier_count as f64 / correspondences.len().max(1) as f64,
             inlier_count,
             correspondences,
-            num_superpoints: [
-                trace.clouds[0].pyramid.indices[l].len(),
-                trace.clouds[1].pyramid.indices[l].len(),
-            ],
+            num_superpoints,
+            signals,
+            confidence,
+            verdict: confidence.map(Verdict::of),
             timings,
         };
         Ok((reg, trace))

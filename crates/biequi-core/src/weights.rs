@@ -13,6 +13,7 @@ use std::sync::Mutex;
 
 use safetensors::{Dtype, SafeTensors};
 
+use crate::confidence::ConfidenceModel;
 use crate::config::ModelConfig;
 use crate::error::WeightsError;
 
@@ -173,12 +174,16 @@ pub struct ModelWeights {
     pub config: ModelConfig,
     /// Free-text `name` metadata, if any.
     pub name: Option<String>,
+    /// The calibrated confidence model (metadata key [`crate::confidence::METADATA_KEY`]), if the file has
+    /// one.
+    pub confidence: Option<ConfidenceModel>,
     /// The tensors.
     pub store: VarStore,
 }
 
 impl ModelWeights {
-    /// Parse a safetensors file: checks `format_version`, `architecture`, the config and every dtype.
+    /// Parse a safetensors file: checks `format_version`, `architecture`, the config, the confidence model
+    /// when there is one, and every dtype.
     /// Shapes are checked when the model is built (see [`crate::Model::new`]).
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, WeightsError> {
         let st = SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Parse(e.to_string()))?;
@@ -198,6 +203,10 @@ impl ModelWeights {
         }
         let cfg = md.get("config").ok_or(WeightsError::MissingMetadata("config"))?;
         let config = ModelConfig::from_json(cfg)?;
+        let confidence = md
+            .get(crate::confidence::METADATA_KEY)
+            .map(|s| ConfidenceModel::from_json(s))
+            .transpose()?;
         let mut map = HashMap::new();
         let mut names: Vec<String> = st.names().into_iter().map(str::to_string).collect();
         names.sort();
@@ -228,6 +237,7 @@ impl ModelWeights {
         Ok(Self {
             config,
             name: md.get("name").cloned(),
+            confidence,
             store: VarStore::from_tensors(map),
         })
     }

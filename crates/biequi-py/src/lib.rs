@@ -314,6 +314,13 @@ impl PyRegistrar {
         d.set_item("inlier_count", r.inlier_count)?;
         d.set_item("inlier_ratio", r.inlier_ratio)?;
         d.set_item("num_superpoints", (r.num_superpoints[0], r.num_superpoints[1]))?;
+        d.set_item("confidence", r.confidence)?;
+        d.set_item("verdict", r.verdict.map(|v| v.as_str()))?;
+        let signals = PyDict::new(py);
+        for name in biequi_core::Signals::NAMES {
+            signals.set_item(name, r.signals.get(name))?;
+        }
+        d.set_item("signals", signals)?;
         let tm = &r.timings;
         let timings = PyDict::new(py);
         for (name, v) in [

@@ -47,6 +47,10 @@ def test_golden_transform_and_result_shape(registrar, golden):
     assert r.timings["total"] > 0 and "backbone" in r.timings
     assert len(r.num_superpoints) == 2
     np.testing.assert_array_equal(r.rotation, r.transform[:3, :3])
+    # The golden tiny file carries no confidence model: signals, but no confidence and no verdict.
+    assert r.confidence is None and r.verdict is None
+    assert r.signals["inlier_ratio"] == pytest.approx(r.inlier_ratio)
+    assert r.signals["inlier_count"] == r.inlier_count
 
 
 def test_bi_equivariance(registrar, golden):
@@ -58,6 +62,8 @@ def test_bi_equivariance(registrar, golden):
         # register(T1·X, T2·Y) = T1 · T · T2⁻¹
         np.testing.assert_allclose(moved.transform, t1 @ base.transform @ np.linalg.inv(t2), atol=1e-6)
         np.testing.assert_array_equal(moved.correspondences, base.correspondences)
+        for name, v in base.signals.items():
+            assert moved.signals[name] == pytest.approx(v, abs=1e-6), name
         np.testing.assert_allclose(moved.scores, base.scores, rtol=1e-4, atol=1e-6)
 
 

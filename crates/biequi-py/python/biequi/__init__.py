@@ -61,6 +61,14 @@ class RegistrationResult:
     """Superpoints of the reference and the source."""
     timings: Dict[str, float] = field(default_factory=dict)
     """Seconds per stage (``backbone``, ``transformer``, ..., ``total``)."""
+    confidence: Optional[float] = None
+    """Probability that ``transform`` meets the 3DMatch criterion (RMSE < 0.2 m at model scale), from
+    the weight file's calibrated confidence model; None when the file has none."""
+    verdict: Optional[str] = None
+    """``"registered"``, ``"uncertain"`` or ``"no_overlap"`` at the default thresholds; None without a
+    confidence."""
+    signals: Dict[str, float] = field(default_factory=dict)
+    """What the engine measured of its answer (pose-invariant): inlier ratio, overlap, runner-up margins..."""
 
     @property
     def rotation(self) -> np.ndarray:
