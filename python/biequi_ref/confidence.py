@@ -3,6 +3,7 @@
     python -m biequi_ref.confidence collect              # synthetic fitting/test sets and real checks → CSVs
     python -m biequi_ref.confidence fit WEIGHTS [--out OUT]  # fit on the synthetic fitting set, store in OUT's metadata
     python -m biequi_ref.confidence report WEIGHTS [--png docs/confidence-reliability.png]
+    (or `python python/biequi_ref/confidence.py report ...`: numpy and matplotlib suffice, no torch)
 
 `collect` runs `biequi eval --csv` (the release binary, honouring CARGO_TARGET_DIR) on:
   - fit: synthetic pairs of the val seed range past the scenes anything else scores (`--seed 100`:
@@ -45,7 +46,7 @@ BIN = Path(os.environ.get("CARGO_TARGET_DIR", ROOT / "target")) / "release" / "b
 FRAGMENTS, VOXEL = 8, 0.0125  # as scripts/eval-model's synthetic splits
 OVERLAP_RADIUS = 0.0375  # m: the 3DMatch overlap radius
 # The default thresholds of crates/biequi-core/src/confidence.rs (REGISTERED_CONFIDENCE, NO_OVERLAP_CONFIDENCE).
-REGISTERED, NO_OVERLAP = 0.5, 0.05
+REGISTERED, NO_OVERLAP = 0.5, 0.2
 BINS = 10
 
 # (signal, transform) inputs of the model; names as in biequi_core::Signals::NAMES. One of each kind: consensus

@@ -21,13 +21,17 @@ pub const METADATA_KEY: &str = "confidence";
 /// The version of the confidence model's JSON this engine reads.
 pub const CONFIDENCE_VERSION: u32 = 1;
 
-/// Default threshold of [`Verdict::Registered`]: confidence at or above it. Chosen on the real validation
-/// scenes (`python -m biequi_ref.confidence report`): it keeps ≥ 95 % of their correct registrations.
+/// Default threshold of [`Verdict::Registered`]: confidence at or above it, "more likely right than wrong".
+/// On the real validation scenes (183 pairs of 3DMatch and 3DLoMatch, 300 pairs that do not overlap) it
+/// keeps 92.6 % of the correct registrations, accepts 20 % of the wrong ones and turns away 92 % of the
+/// non-overlapping pairs; 0.7 would turn away 98.7 % of those and keep 81 % (`python -m
+/// biequi_ref.confidence report`). The model is fitted on synthetic pairs only; no threshold reaches both
+/// 95 % kept and 99 % turned away there.
 pub const REGISTERED_CONFIDENCE: f64 = 0.5;
 
-/// Default threshold of [`Verdict::NoOverlap`]: confidence below it. Chosen on the real validation scenes'
-/// non-overlapping pairs.
-pub const NO_OVERLAP_CONFIDENCE: f64 = 0.05;
+/// Default threshold of [`Verdict::NoOverlap`]: confidence below it. On the real validation scenes no
+/// correct registration falls below it and 57 % of the non-overlapping pairs do.
+pub const NO_OVERLAP_CONFIDENCE: f64 = 0.2;
 
 /// What the engine measured of its own answer (model frame; lengths as multiples of the acceptance
 /// radius). The default options (verification and ICP on) are what [`ConfidenceModel`]s are fitted under.
