@@ -6,6 +6,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::OnceLock;
 use std::time::Instant;
 
+use crate::confidence::{measure, ConfidenceModel, Evidence, Signals, Verdict};
 use nalgebra::Vector3;
 
 use crate::error::{Cloud, Degeneracy, Error, Result, WeightsError};
@@ -148,6 +149,14 @@ pub struct Registration {
     pub inlier_ratio: f64,
     /// Superpoints of reference and source.
     pub num_superpoints: [usize; 2],
+    /// What the engine measured of its own answer; pose-invariant.
+    pub signals: Signals,
+    /// The probability that `t_ref_src` meets the 3DMatch criterion (RMSE below 0.2 m at model scale),
+    /// from the weight file's calibrated [`ConfidenceModel`]; None when the file has none. Calibrated for
+    /// the default options.
+    pub confidence: Option<f64>,
+    /// [`Verdict::of`] the confidence at the default thresholds; None without a confidence.
+    pub verdict: Option<Verdict>,
     /// Seconds per stage.
     pub timings: Timings,
 }
@@ -184,6 +193,7 @@ pub struct Registrar {
     model: Model,
     /// Distinguishes loaded models (clones share it), so a [`PreparedCloud`] is only used by its own model.
     id: u64,
+    confidence: Option<ConfidenceModel>,
 }
 
 /// The next [`Registrar::id`].
@@ -262,8 +272,9 @@ impl Registrar {
         Self::new(&std::fs::read(path)?)
     }
 
-    /// Load weights from safetensors bytes: checks metadata, every tensor's shape and dtype, and rejects
-    /// files with tensors the model never uses ([`WeightsError::UnusedTensors`]).
+    /// Load weights from safetensors bytes: checks metadata (the confidence model too, when the file has
+    /// one), every tensor's shape and dtype, and rejects files with tensors the model never uses
+    /// ([`WeightsError::UnusedTensors`]).
     pub fn new(bytes: &[u8]) -> Result<Self> {
         let w = ModelWeights::from_bytes(bytes)?;
         let model = Model::new(&w.config, w.store.root())?;
@@ -274,12 +285,18 @@ impl Registrar {
         Ok(Self {
             model,
             id: NEXT_MODEL_ID.fetch_add(1, Ordering::Relaxed),
+            confidence: w.confidence,
         })
     }
 
     /// The model's configuration.
     pub fn config(&self) -> &ModelConfig {
         &self.model.config
+    }
+
+    /// The calibrated confidence model of the weight file, if it has one.
+    pub fn confidence_model(&self) -> Option<&ConfidenceModel> {
+        self.confidence.as_ref()
     }
 
     /// The network (for research use of the pieces).
@@ -502,37 +519,35 @@ impl Registrar {
         };
         let lgr = lgr?;
         let t = Instant::now();
+        let dl = cfg.dense_level;
+        // Source: its dense level (a third of the points); reference: every point the model saw.
+        let dense = &y.encoded.pyramid.points[dl];
+        let features = DenseFeatures::new(
+            &x.encoded.pyramid.points[dl],
+            &x.encoded.fine_features,
+            &y.encoded.fine_features,
+            cfg.fine_dim(),
+        );
+        let mut verified = None;
         let t_model = match opts.refine_iterations.unwrap_or(REFINE_ITERATIONS) {
             0 => lgr.transform,
-            // Source: its dense level (a third of the points); reference: every point the model saw.
             n => {
-                let dl = cfg.dense_level;
-                let dense = &y.encoded.pyramid.points[dl];
                 let surface = Surface::with_normals(&x.frame.points, x.normals().clone());
                 let m = opts
                     .verify_hypotheses
                     .unwrap_or(VERIFY_HYPOTHESES)
                     .min(lgr.candidates.len());
-                let start = match m {
-                    0 | 1 => lgr.transform,
-                    m => {
-                        let features = DenseFeatures::new(
-                            &x.encoded.pyramid.points[dl],
-                            &x.encoded.fine_features,
-                            &y.encoded.fine_features,
-                            cfg.fine_dim(),
-                        );
-                        verify(
-                            &surface,
-                            dense,
-                            &features,
-                            &lgr.candidates[..m],
-                            acceptance,
-                            cfg.voxel_size,
-                        )
-                        .unwrap_or(lgr.transform)
-                    }
-                };
+                if m > 1 {
+                    verified = verify(
+                        &surface,
+                        dense,
+                        &features,
+                        &lgr.candidates[..m],
+                        acceptance,
+                        cfg.voxel_size,
+                    );
+                }
+                let start = verified.as_ref().map_or(lgr.transform, |v| v.transform);
                 icp(&surface, dense, &start, acceptance, n)
             }
         };
@@ -545,7 +560,6 @@ impl Registrar {
             r,
             t: cx - r * cy + t_model.t / settings.scale,
         };
-        let dl = cfg.dense_level;
         let ix = &x.encoded.pyramid.indices[dl];
         let iy = &y.encoded.pyramid.indices[dl];
         let correspondences: Vec<Correspondence> = fine
@@ -564,13 +578,30 @@ impl Registrar {
             .collect();
         let inlier_count = correspondences.iter().filter(|c| c.inlier).count();
         let l = cfg.num_levels - 1;
+        let num_superpoints = [x.encoded.pyramid.indices[l].len(), y.encoded.pyramid.indices[l].len()];
+        let signals = measure(&Evidence {
+            dense_source: dense,
+            features: &features,
+            transform: &t_model,
+            lgr: &lgr,
+            verified: verified.as_ref(),
+            inlier_count,
+            correspondences: correspondences.len(),
+            superpoints: num_superpoints,
+            acceptance_radius: acceptance,
+            pair_radius: cfg.voxel_size,
+        });
+        let confidence = self.confidence.as_ref().map(|m| m.confidence(&signals));
         timings.total = t_all.elapsed().as_secs_f64();
         let reg = Registration {
             t_ref_src: rigid.to_array(),
             inlier_ratio: inlier_count as f64 / correspondences.len().max(1) as f64,
             inlier_count,
             correspondences,
-            num_superpoints: [x.encoded.pyramid.indices[l].len(), y.encoded.pyramid.indices[l].len()],
+            num_superpoints,
+            signals,
+            confidence,
+            verdict: confidence.map(Verdict::of),
             timings,
         };
         Ok((reg, trace))
