@@ -110,7 +110,9 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
     }
     let n = match (points, width) {
         (Some(p), _) => p,
-        (None, Some(w)) => w * height,
+        (None, Some(w)) => w
+            .checked_mul(height)
+            .ok_or_else(|| bad(format!("WIDTH {w} × HEIGHT {height} overflows")))?,
         (None, None) => return Err(bad("neither POINTS nor WIDTH".into())),
     };
     let find = |k: &str| names.iter().position(|s| s == k);
@@ -118,6 +120,14 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
         (Some(x), Some(y), Some(z)) => (x, y, z),
         _ => return Err(ParseError::MissingXyz("field")),
     };
+    if let Some(&i) = [ix, iy, iz].iter().find(|&&i| fields[i].count == 0) {
+        return Err(bad(format!("field {}: COUNT 0", names[i])));
+    }
+    // Bytes per point (at least 3: x, y and z are there); it bounds every count and offset below.
+    let stride = fields
+        .iter()
+        .try_fold(0usize, |sum, f| sum.checked_add(f.count.checked_mul(f.size)?))
+        .ok_or_else(|| bad("COUNT × SIZE overflows".into()))?;
     // Column (ascii) and byte offset (binary) of each field's first element.
     let cols = crate::offsets(fields.iter().map(|f| f.count));
     let offs = crate::offsets(fields.iter().map(|f| f.count * f.size));
@@ -157,7 +167,6 @@ pub fn parse_pcd(bytes: &[u8]) -> Result<Vec<Point>, ParseError> {
             }
         }
         "binary" => {
-            let stride: usize = fields.iter().map(|f| f.count * f.size).sum();
             let complete = body.len() / stride;
             if complete < n {
                 return Err(ParseError::Truncated {
@@ -225,6 +234,30 @@ mod tests {
                 what: "points"
             }
         );
+    }
+
+    #[test]
+    fn declared_counts_are_not_trusted() {
+        // Found while writing the fuzz targets: COUNT 0 on every field divided by a zero stride, COUNT 0 on x read past
+        // a point's bytes, and WIDTH × HEIGHT or COUNT × SIZE overflowed.
+        let header = |count: &str, size: &str, dims: &str| {
+            format!("FIELDS x y z\nSIZE {size}\nTYPE F F F\nCOUNT {count}\n{dims}\nDATA binary\n\0\0\0\0")
+        };
+        let error = |s: String| parse_pcd(s.as_bytes()).unwrap_err().to_string();
+        assert_eq!(
+            error(header("0 0 0", "4 4 4", "POINTS 1")),
+            "bad header: field x: COUNT 0"
+        );
+        assert_eq!(
+            error(header("1 1 0", "4 4 4", "POINTS 1")),
+            "bad header: field z: COUNT 0"
+        );
+        let big = usize::MAX / 2;
+        assert_eq!(
+            error(header(&format!("1 1 {big}"), "4 4 4", "POINTS 1")),
+            "bad header: COUNT × SIZE overflows"
+        );
+        assert!(error(header("1 1 1", "4 4 4", &format!("WIDTH {big}\nHEIGHT 4"))).ends_with("overflows"));
     }
 
     #[test]

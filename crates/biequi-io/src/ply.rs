@@ -343,10 +343,15 @@ fn read_ascii(header_lines: usize, body: &[u8], elements: &[Element], takes: &[T
                     }
                     Property::List { .. } => {
                         let t = tok(col)?;
-                        let n: usize = t.parse().map_err(|_| ParseError::Line {
-                            line: no,
-                            message: format!("bad list length {t:?}"),
-                        })?;
+                        // A length beyond the line's values would overrun the line (and `col`).
+                        let n =
+                            t.parse::<usize>()
+                                .ok()
+                                .filter(|&n| n < tokens.len())
+                                .ok_or_else(|| ParseError::Line {
+                                    line: no,
+                                    message: format!("bad list length {t:?} for a line of {} values", tokens.len()),
+                                })?;
                         if matches!(take, Take::Polygon { list, .. } if list == k) {
                             for c in col + 1..col + 1 + n {
                                 polygon.push(number(c)?);
@@ -384,8 +389,9 @@ fn read_binary_instance(
     polygon: &mut Vec<f64>,
 ) -> Option<()> {
     let mut field = |size: usize| {
-        let b = body.get(*pos..*pos + size)?;
-        *pos += size;
+        let end = pos.checked_add(size)?;
+        let b = body.get(*pos..end)?;
+        *pos = end;
         Some(b)
     };
     for (k, prop) in e.props.iter().enumerate() {
@@ -405,7 +411,7 @@ fn read_binary_instance(
                         polygon.push(item.read(field(item.size())?, big));
                     }
                 } else {
-                    field(n * item.size())?;
+                    field(n.checked_mul(item.size())?)?;
                 }
             }
         }
@@ -431,19 +437,22 @@ fn read_binary(body: &[u8], elements: &[Element], takes: &[Take], big: bool) -> 
                 Property::List { .. } => None,
             })
             .collect();
-        if let (Take::Xyz(xyz), Some(types)) = (take, fixed) {
-            // Fixed stride (the common case): one slice per vertex.
-            let offs = crate::offsets(types.iter().map(|t| t.size()));
+        if let (Take::Xyz(_) | Take::Skip(_), Some(types)) = (take, fixed) {
+            // Fixed stride (the common case): one slice per instance, none at all for an element without
+            // properties, whatever its declared count.
             let stride: usize = types.iter().map(|t| t.size()).sum();
             let data = &body[pos.min(body.len())..];
             let complete = data.len().checked_div(stride).unwrap_or(e.count);
             if complete < e.count {
                 return Err(truncated(complete));
             }
-            mesh.vertices.reserve(e.count);
-            for r in data.chunks_exact(stride.max(1)).take(e.count) {
-                let g = |i: usize| types[i].read(&r[offs[i]..offs[i] + types[i].size()], big);
-                mesh.vertices.push([g(xyz[0]), g(xyz[1]), g(xyz[2])]);
+            if let Take::Xyz(xyz) = take {
+                let offs = crate::offsets(types.iter().map(|t| t.size()));
+                mesh.vertices.reserve(e.count);
+                for r in data.chunks_exact(stride).take(e.count) {
+                    let g = |i: usize| types[i].read(&r[offs[i]..offs[i] + types[i].size()], big);
+                    mesh.vertices.push([g(xyz[0]), g(xyz[1]), g(xyz[2])]);
+                }
             }
             pos += stride * e.count;
             continue;
@@ -640,6 +649,42 @@ mod tests {
         let bad_type = "ply\nformat ascii 1.0\nelement vertex 1\nproperty quad x\nend_header\n";
         assert!(parse_ply(bad_type.as_bytes()).unwrap_err().to_string().contains("quad"));
         assert!(parse_ply(b"\x00\x01garbage").is_err());
+    }
+
+    #[test]
+    fn declared_counts_are_not_trusted() {
+        // Found while writing the fuzz targets: an element without properties declared 2^64 − 1 times took no bytes but
+        // was walked instance by instance (a hang); a list length read as a float, or one larger than
+        // the line, overflowed the byte or column arithmetic.
+        let mut empty = format!(
+            "ply\nformat binary_little_endian 1.0\nelement nothing {}\nelement vertex 1\n{XYZ3}end_header\n",
+            usize::MAX
+        )
+        .into_bytes();
+        [1f32, 2.0, 3.0].iter().for_each(|v| empty.extend(v.to_le_bytes()));
+        assert_eq!(parse_ply(&empty).unwrap(), vec![[1.0, 2.0, 3.0]]);
+        let mut float_len = b"ply\nformat binary_big_endian 1.0\nelement vertex 1\nproperty list double int n\nproperty float x\nproperty float y\nproperty float z\nend_header\n".to_vec();
+        float_len.extend(1e300f64.to_be_bytes());
+        assert_eq!(
+            parse_ply(&float_len).unwrap_err(),
+            ParseError::Truncated {
+                read: 0,
+                expected: 1,
+                what: "vertices"
+            }
+        );
+        let long_list = format!(
+            "ply\nformat ascii 1.0\nelement vertex 1\nproperty list uchar int n\n{XYZ3}end_header\n{} 1 2 3\n",
+            usize::MAX
+        );
+        assert!(
+            parse_ply(long_list.as_bytes())
+                .unwrap_err()
+                .to_string()
+                .starts_with("line 9: bad list length"),
+            "{:?}",
+            parse_ply(long_list.as_bytes())
+        );
     }
 
     /// A binary mesh: four vertices, then `faces` (count uchar, int indices) and, after the faces, an
