@@ -1,0 +1,97 @@
+//! A soak: N registrations in one process, resident memory at the start, after warm-up and at the end.
+//!
+//!     cargo run --release -p biequi-core --example soak -- N [WEIGHTS] [--max-growth PERCENT]
+//!
+//! Registers 16 synthetic room pairs (different sizes and poses, made once up front) in turn with the
+//! shipped model (or WEIGHTS), each call on a pool of 2 threads. RSS is read from /proc/self/status after
+//! the model and the pairs are loaded ("start"), after the warm-up (the first tenth of the calls, at least
+//! 16, so that every pair and every allocator size class has been seen) and at the end. Exits 1 when the
+//! growth from warm-up to the end exceeds PERCENT (default 5).
+
+use std::time::Instant;
+
+use biequi_core::nalgebra::{Rotation3, Vector3};
+use biequi_core::{synthetic, RegisterOptions, Registrar, Rigid, SplitMix64};
+
+/// `VmRSS` and `VmHWM` (peak) of this process, MB.
+fn rss_mb() -> (f64, f64) {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let field = |key: &str| {
+        status
+            .lines()
+            .find(|l| l.starts_with(key))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|kb| kb.parse::<f64>().ok())
+            .map_or(f64::NAN, |kb| kb / 1024.0)
+    };
+    (field("VmRSS:"), field("VmHWM:"))
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut max_growth = 5.0;
+    let mut positional = Vec::new();
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        if a == "--max-growth" {
+            max_growth = it.next().and_then(|v| v.parse().ok()).expect("--max-growth PERCENT");
+        } else {
+            positional.push(a.as_str());
+        }
+    }
+    let n: usize = positional
+        .first()
+        .and_then(|v| v.parse().ok())
+        .expect("usage: soak N [WEIGHTS] [--max-growth PERCENT]");
+    let default_weights = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/biequi-small.safetensors");
+    let weights = positional.get(1).copied().unwrap_or(default_weights);
+    let reg = Registrar::from_file(weights).unwrap_or_else(|e| panic!("{weights}: {e}"));
+
+    let mut rng = SplitMix64::new(2026);
+    let pairs: Vec<(Vec<[f64; 3]>, Vec<[f64; 3]>)> = (0..16)
+        .map(|k| {
+            let (x, y) = synthetic::room_pair(6_000 + 1_000 * k, 100 + k as u64);
+            let axis = Vector3::new(rng.normal(), rng.normal(), rng.normal());
+            let pose = Rigid {
+                r: *Rotation3::from_scaled_axis(axis.normalize() * rng.uniform() * 3.0).matrix(),
+                t: Vector3::new(rng.uniform(), rng.uniform(), rng.uniform()),
+            };
+            (x, y.iter().map(|p| pose.apply(p)).collect())
+        })
+        .collect();
+    let options = RegisterOptions::default().with_threads(2);
+    let warm_up = (n / 10).max(16).min(n);
+
+    let start = rss_mb();
+    let mut after_warm_up = start;
+    let clock = Instant::now();
+    let (mut registered, mut failed) = (0usize, 0usize);
+    for call in 0..n {
+        let (x, y) = &pairs[call % pairs.len()];
+        match reg.register_with(x, y, &options) {
+            Ok(_) => registered += 1,
+            Err(_) => failed += 1,
+        }
+        if call + 1 == warm_up {
+            after_warm_up = rss_mb();
+        }
+    }
+    let end = rss_mb();
+    let growth = 100.0 * (end.0 - after_warm_up.0) / after_warm_up.0;
+    println!(
+        "soak: {n} registrations ({registered} registered, {failed} without correspondences) in {:.0} s",
+        clock.elapsed().as_secs_f64()
+    );
+    println!("{:<28} {:>9} {:>9}", "", "RSS MB", "peak MB");
+    for (label, (rss, peak)) in [
+        ("start (model and pairs)".to_string(), start),
+        (format!("after warm-up ({warm_up} calls)"), after_warm_up),
+        (format!("end ({n} calls)"), end),
+    ] {
+        println!("{label:<28} {rss:>9.1} {peak:>9.1}");
+    }
+    println!("growth after warm-up: {growth:+.2} % (limit {max_growth} %)");
+    if growth > max_growth {
+        std::process::exit(1);
+    }
+}
