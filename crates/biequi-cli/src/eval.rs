@@ -12,6 +12,13 @@
 //! succeeds in all 54 (the minimum over poses); likewise Mean IR and Robust IR. The canonical pose 0
 //! (no rotation) is always run and gives RR.
 //!
+//! `--round f32` is the float32 variant: each posed cloud's coordinates are rounded to float32, as a
+//! scanner or any float32 file writer stores a cloud it moved, before registering. Bi-equivariance makes
+//! the float64 protocol exact; rounding perturbs the inputs by ~1e-7 relative, enough to flip discrete
+//! choices on borderline inputs. Each pose's deviation from the canonical estimate (rotation angle and
+//! translation distance between the two mapped-back transforms) goes to the CSV, and the largest to the
+//! summary.
+//!
 //! `biequi eval PAIRS.tsv` scores a pair list instead (columns `source`, `reference` and
 //! `T_ref_src_row_major`, paths relative to the file, as in `../shared/data/*/pairs.tsv`): success when the
 //! RMSE of the source points under the estimate against the ground truth is below the threshold
@@ -68,6 +75,9 @@ pub struct EvalArgs {
     /// 1: the canonical pairs; 54: also 27 rotations of the source alone and 27 of the reference alone.
     #[arg(long, default_value = "1", value_parser = parse_poses, value_name = "1|54")]
     poses: usize,
+    /// Precision of the posed coordinates: f64 (exact) or f32 (rounded, as a float32 file stores them).
+    #[arg(long, default_value = "f64", value_parser = ["f64", "f32"], value_name = "f64|f32")]
+    round: String,
     /// Write one row per (pair, pose) to this CSV file.
     #[arg(long, value_name = "OUT")]
     csv: Option<PathBuf>,
@@ -157,6 +167,9 @@ pub struct Outcome {
     pub num_correspondences: usize,
     pub seconds: f64,
     pub status: String,
+    /// (degrees, input units) between this pose's mapped-back estimate and the canonical one; `None`
+    /// when either failed to register.
+    pub deviation: Option<(f64, f64)>,
 }
 
 /// Per-scene (or overall) figures, as fractions and units of the input.
@@ -172,12 +185,19 @@ pub struct Summary {
     pub robust_rr: Option<f64>,
     pub mean_ir: Option<f64>,
     pub robust_ir: Option<f64>,
+    /// Largest deviation of a rotated pose's estimate from the canonical one, degrees and input units.
+    pub max_deviation_deg: Option<f64>,
+    pub max_deviation: Option<f64>,
     pub seconds_per_registration: f64,
 }
 
 fn mean(v: impl IntoIterator<Item = f64>) -> Option<f64> {
     let (s, n) = v.into_iter().fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
     (n > 0).then(|| s / n as f64)
+}
+
+fn largest(v: impl IntoIterator<Item = f64>) -> Option<f64> {
+    v.into_iter().reduce(f64::max)
 }
 
 /// Summarise one scene: `outcomes[pair][pose]`, pose 0 canonical.
@@ -203,6 +223,18 @@ pub fn summarise(scene: &str, outcomes: &[Vec<Outcome>]) -> Summary {
         robust_rr: over(&|p| p.iter().all(|o| o.success) as u8 as f64),
         mean_ir: over(&|p| mean(p.iter().map(|o| o.inlier_ratio)).unwrap_or(0.0)),
         robust_ir: over(&|p| p.iter().map(|o| o.inlier_ratio).fold(f64::INFINITY, f64::min)),
+        max_deviation_deg: largest(
+            outcomes
+                .iter()
+                .flat_map(|o| &o[1..])
+                .filter_map(|o| o.deviation.map(|d| d.0)),
+        ),
+        max_deviation: largest(
+            outcomes
+                .iter()
+                .flat_map(|o| &o[1..])
+                .filter_map(|o| o.deviation.map(|d| d.1)),
+        ),
         seconds_per_registration: mean(outcomes.iter().flatten().map(|o| o.seconds)).unwrap_or(0.0),
     }
 }
@@ -221,6 +253,8 @@ pub fn overall(scenes: &[Summary]) -> Summary {
         robust_rr: m(&|s| s.robust_rr),
         mean_ir: m(&|s| s.mean_ir),
         robust_ir: m(&|s| s.robust_ir),
+        max_deviation_deg: largest(scenes.iter().filter_map(|s| s.max_deviation_deg)),
+        max_deviation: largest(scenes.iter().filter_map(|s| s.max_deviation)),
         seconds_per_registration: m(&|s| Some(s.seconds_per_registration)).unwrap_or(0.0),
     }
 }
@@ -422,13 +456,22 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let radius = a.inlier_radius.unwrap_or(d.inlier_radius * scale);
     let opts = crate::register::options(&a.model);
     let poses = poses(a.poses);
+    let f32_coordinates = a.round == "f32";
+    let posed = |t: &T4, p: &[f64; 3]| {
+        let q = metrics::apply(t, p);
+        if f32_coordinates {
+            q.map(|v| v as f32 as f64)
+        } else {
+            q
+        }
+    };
 
     let mut csv = match &a.csv {
         Some(f) => {
             let mut w = std::io::BufWriter::new(
                 std::fs::File::create(f).map_err(|e| input_error(format!("{}: {e}", f.display())))?,
             );
-            writeln!(w, "benchmark,scene,reference,source,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,seconds,status")?;
+            writeln!(w, "benchmark,scene,reference,source,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,seconds,status,deviation_deg,deviation")?;
             Some(w)
         }
         None => None,
@@ -452,6 +495,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             }
             let (x, y) = (&cache[&pair.ref_path], &cache[&pair.src_path]);
             let mut row = Vec::with_capacity(poses.len());
+            let mut canonical: Option<T4> = None;
             for pose in &poses {
                 pb.set_message(format!("{scene} {}-{} pose {}", pair.reference, pair.source, pose.id));
                 let (rx, ry) = match pose.rotated {
@@ -459,8 +503,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                     "reference" => (pose.r, metrics::rotation([0.0, 0.0, 1.0], 0.0)),
                     _ => (pose.r, pose.r),
                 };
-                let xs: Vec<[f64; 3]> = x.iter().map(|p| metrics::apply(&rx, p)).collect();
-                let ys: Vec<[f64; 3]> = y.iter().map(|p| metrics::apply(&ry, p)).collect();
+                let xs: Vec<[f64; 3]> = x.iter().map(|p| posed(&rx, p)).collect();
+                let ys: Vec<[f64; 3]> = y.iter().map(|p| posed(&ry, p)).collect();
                 let o = match reg.register_with(&xs, &ys, &opts) {
                     Ok(r) => {
                         // Back to the original frames: x = Rx⁻¹ x', y' = Ry y  ⇒  T = Rx⁻¹ · T' · Ry.
@@ -469,6 +513,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                             Yardstick::Info(info) => metrics::transform_error(&pair.gt, &est, info),
                             Yardstick::PointRmse => metrics::point_mse(&pair.gt, &est, y),
                         };
+                        if pose.id == 0 {
+                            canonical = Some(est);
+                        }
                         let ir = metrics::inlier_ratio(
                             &pair.gt,
                             r.correspondences.iter().map(|c| (x[c.ref_index], y[c.src_index])),
@@ -483,6 +530,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                             num_correspondences: r.correspondences.len(),
                             seconds: r.timings.total,
                             status: "ok".into(),
+                            deviation: canonical.map(|c| metrics::deviation(&c, &est)),
                         }
                     }
                     Err(e @ biequi_core::Error::NoCorrespondences { .. }) => Outcome {
@@ -494,6 +542,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         num_correspondences: 0,
                         seconds: 0.0,
                         status: e.to_string(),
+                        deviation: None,
                     },
                     Err(e) => {
                         return Err(e).with_context(|| {
@@ -504,7 +553,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                 if let Some(w) = csv.as_mut() {
                     writeln!(
                         w,
-                        "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{:.4},{}",
+                        "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{:.4},{},{},{}",
                         benchmark,
                         csv_field(scene),
                         csv_field(&pair.reference),
@@ -522,7 +571,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         o.inlier_ratio,
                         o.num_correspondences,
                         o.seconds,
-                        csv_field(&o.status)
+                        csv_field(&o.status),
+                        o.deviation.map_or(String::new(), |d| format!("{:.3e}", d.0)),
+                        o.deviation.map_or(String::new(), |d| format!("{:.3e}", d.1))
                     )?;
                 }
                 row.push(o);
@@ -539,7 +590,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let all = overall(&summaries);
     if a.json {
         let j = serde_json::json!({
-            "benchmark": benchmark, "weights": label, "poses": a.poses, "rmse_threshold": rmse,
+            "benchmark": benchmark, "weights": label, "poses": a.poses, "round": a.round, "rmse_threshold": rmse,
             "inlier_radius": radius, "scenes": summaries, "overall": all,
         });
         println!("{}", serde_json::to_string_pretty(&j)?);
@@ -585,6 +636,12 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         line += &format!(" {:>8.3}", s.seconds_per_registration);
         println!("{line}");
     }
+    if let (true, Some(deg), Some(dist)) = (rot, all.max_deviation_deg, all.max_deviation) {
+        println!(
+            "largest deviation of a rotated pose's estimate from the canonical one ({} coordinates): {deg:.3e}° and {dist:.3e}",
+            a.round
+        );
+    }
     if let Some(f) = &a.csv {
         println!("wrote {}", f.display());
     }
@@ -605,6 +662,7 @@ mod tests {
             num_correspondences: 10,
             seconds: 1.0,
             status: "ok".into(),
+            deviation: Some((0.0, 0.0)),
         }
     }
 

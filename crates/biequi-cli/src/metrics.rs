@@ -84,6 +84,18 @@ pub fn rte(t_gt: &T4, t_est: &T4) -> f64 {
     ((0..3).map(|k| (t_gt[k][3] - t_est[k][3]).powi(2)).sum::<f64>()).sqrt()
 }
 
+/// How far apart two transforms are: the rotation angle between them in degrees, from
+/// 2·asin(‖R_a − R_b‖_F / √8) (exactly 0 for equal rotations and precise for tiny angles, unlike
+/// [`rre_deg`]'s arccos), and the translation distance.
+pub fn deviation(a: &T4, b: &T4) -> (f64, f64) {
+    let frobenius = (0..3)
+        .flat_map(|r| (0..3).map(move |c| (a[r][c] - b[r][c]).powi(2)))
+        .sum::<f64>()
+        .sqrt();
+    let angle = 2.0 * (frobenius / 8f64.sqrt()).min(1.0).asin();
+    (angle.to_degrees(), rte(a, b))
+}
+
 /// Apply a homogeneous transform to a point.
 pub fn apply(t: &T4, p: &[f64; 3]) -> [f64; 3] {
     let mut o = [0.0; 3];
@@ -185,6 +197,19 @@ mod tests {
         let q = 0.1f64.sin();
         let want = 0.01 + q * q + 2.0 * 0.5 * 0.1 * q;
         assert!((transform_error(&gt, &est, &s) - want).abs() < 1e-12);
+    }
+
+    #[test]
+    fn deviation_is_exact_for_equal_and_tiny_rotations() {
+        let a = rotation([1.0, 2.0, 3.0], 0.4);
+        assert_eq!(deviation(&a, &a), (0.0, 0.0));
+        let mut b = mul(&a, &rotation([0.0, 1.0, 0.0], 1e-9));
+        b[2][3] += 3e-7;
+        let (deg, dist) = deviation(&a, &b);
+        assert!(
+            (deg.to_radians() - 1e-9).abs() < 1e-15 && (dist - 3e-7).abs() < 1e-15,
+            "{deg} {dist}"
+        );
     }
 
     #[test]

@@ -234,6 +234,9 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
     println!("benchmark = \"3DMatch\"             # or \"3DLoMatch\" (--benchmark)");
     println!("poses = 1                         # 54: the rotation-robustness protocol (--poses)");
     println!(
+        "round = \"f64\"                     # f32: posed coordinates rounded as a float32 file stores them (--round)"
+    );
+    println!(
         "rmse_threshold = {:<14} # m: success when eᵀΣe/Σ₀₀ < rmse_threshold², scaled with --voxel-size",
         e.rmse
     );

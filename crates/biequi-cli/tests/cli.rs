@@ -363,6 +363,59 @@ fn eval_canonical_and_54_poses() {
 }
 
 #[test]
+fn eval_54_poses_with_float32_coordinates() {
+    let d = tempfile::tempdir().unwrap();
+    layout(d.path());
+    let w = tiny();
+    let csv = d.path().join("out.csv");
+    let args = [
+        "eval",
+        s(d.path()),
+        "--weights",
+        s(&w),
+        "--poses",
+        "54",
+        "--round",
+        "f32",
+    ];
+    let o = model_alone(&[&args[..], &["--json", "--csv", s(&csv)]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["round"], "f32");
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    let header: Vec<&str> = rows.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (deg, dist) = (col("deviation_deg"), col("deviation"));
+    let rows: Vec<Vec<&str>> = rows.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 55);
+    assert_eq!(
+        (rows[0][deg], rows[0][dist]),
+        ("0.000e0", "0.000e0"),
+        "the canonical pose deviates from itself"
+    );
+    // Rounding to float32 moves the rotated inputs, so some estimate moves too, but the largest deviation is reported.
+    let largest = j["overall"]["max_deviation_deg"].as_f64().unwrap();
+    let from_rows = rows[1..]
+        .iter()
+        .filter_map(|r| r[deg].parse::<f64>().ok())
+        .fold(0.0, f64::max);
+    assert!(
+        (largest - from_rows).abs() <= 1e-3 * largest.max(1e-9),
+        "{largest} vs {from_rows}"
+    );
+    assert!(j["overall"]["max_deviation"].as_f64().is_some());
+    // float64 (the default) is exact: bi-equivariance leaves nothing to deviate but rounding noise.
+    let o = model_alone(&["eval", s(d.path()), "--weights", s(&w), "--poses", "54", "--json"]);
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["round"], "f64");
+    assert!(
+        j["overall"]["max_deviation_deg"].as_f64().unwrap() < 1e-3,
+        "{}",
+        j["overall"]
+    );
+}
+
+#[test]
 fn eval_pair_list() {
     let d = tempfile::tempdir().unwrap();
     let (_, _, t) = write_pair(d.path());
