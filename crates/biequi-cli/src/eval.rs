@@ -12,6 +12,13 @@
 //! succeeds in all 54 (the minimum over poses); likewise Mean IR and Robust IR. The canonical pose 0
 //! (no rotation) is always run and gives RR.
 //!
+//! `--round f32` is the float32 variant: each posed cloud's coordinates are rounded to float32, as a
+//! scanner or any float32 file writer stores a cloud it moved, before registering. Bi-equivariance makes
+//! the float64 protocol exact; rounding perturbs the inputs by ~1e-7 relative, enough to flip discrete
+//! choices on borderline inputs. Each pose's deviation from the canonical estimate (rotation angle and
+//! translation distance between the two mapped-back transforms) goes to the CSV, and the largest to the
+//! summary.
+//!
 //! `biequi eval PAIRS.tsv` scores a pair list instead (columns `source`, `reference` and
 //! `T_ref_src_row_major`, paths relative to the file, as in `../shared/data/*/pairs.tsv`): success when the
 //! RMSE of the source points under the estimate against the ground truth is below the threshold
@@ -68,6 +75,9 @@ pub struct EvalArgs {
     /// 1: the canonical pairs; 54: also 27 rotations of the source alone and 27 of the reference alone.
     #[arg(long, default_value = "1", value_parser = parse_poses, value_name = "1|54")]
     poses: usize,
+    /// Precision of the posed coordinates: f64 (exact) or f32 (rounded, as a float32 file stores them).
+    #[arg(long, default_value = "f64", value_parser = ["f64", "f32"], value_name = "f64|f32")]
+    round: String,
     /// Write one row per (pair, pose) to this CSV file.
     #[arg(long, value_name = "OUT")]
     csv: Option<PathBuf>,
@@ -162,6 +172,9 @@ pub struct Outcome {
     /// The registration's signals and confidence (None when it failed).
     pub signals: Option<biequi_core::Signals>,
     pub confidence: Option<f64>,
+    /// (degrees, input units) between this pose's mapped-back estimate and the canonical one; `None`
+    /// when either failed to register.
+    pub deviation: Option<(f64, f64)>,
 }
 
 /// Per-scene (or overall) figures, as fractions and units of the input.
@@ -180,6 +193,9 @@ pub struct Summary {
     /// Median over the pairs (canonical pose) of the correspondences within the inlier radius under the ground
     /// truth: what limits recall on low overlap.
     pub median_true_correspondences: Option<f64>,
+    /// Largest deviation of a rotated pose's estimate from the canonical one, degrees and input units.
+    pub max_deviation_deg: Option<f64>,
+    pub max_deviation: Option<f64>,
     pub seconds_per_registration: f64,
 }
 
@@ -192,6 +208,10 @@ fn median(mut v: Vec<usize>) -> Option<f64> {
 fn mean(v: impl IntoIterator<Item = f64>) -> Option<f64> {
     let (s, n) = v.into_iter().fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
     (n > 0).then(|| s / n as f64)
+}
+
+fn largest(v: impl IntoIterator<Item = f64>) -> Option<f64> {
+    v.into_iter().reduce(f64::max)
 }
 
 /// Summarise one scene: `outcomes[pair][pose]`, pose 0 canonical.
@@ -218,6 +238,18 @@ pub fn summarise(scene: &str, outcomes: &[Vec<Outcome>]) -> Summary {
         mean_ir: over(&|p| mean(p.iter().map(|o| o.inlier_ratio)).unwrap_or(0.0)),
         robust_ir: over(&|p| p.iter().map(|o| o.inlier_ratio).fold(f64::INFINITY, f64::min)),
         median_true_correspondences: median(canon.iter().map(|o| o.true_correspondences).collect()),
+        max_deviation_deg: largest(
+            outcomes
+                .iter()
+                .flat_map(|o| &o[1..])
+                .filter_map(|o| o.deviation.map(|d| d.0)),
+        ),
+        max_deviation: largest(
+            outcomes
+                .iter()
+                .flat_map(|o| &o[1..])
+                .filter_map(|o| o.deviation.map(|d| d.1)),
+        ),
         seconds_per_registration: mean(outcomes.iter().flatten().map(|o| o.seconds)).unwrap_or(0.0),
     }
 }
@@ -237,6 +269,8 @@ pub fn overall(scenes: &[Summary], true_counts: Vec<usize>) -> Summary {
         mean_ir: m(&|s| s.mean_ir),
         robust_ir: m(&|s| s.robust_ir),
         median_true_correspondences: median(true_counts),
+        max_deviation_deg: largest(scenes.iter().filter_map(|s| s.max_deviation_deg)),
+        max_deviation: largest(scenes.iter().filter_map(|s| s.max_deviation)),
         seconds_per_registration: m(&|s| Some(s.seconds_per_registration)).unwrap_or(0.0),
     }
 }
@@ -438,6 +472,15 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let radius = a.inlier_radius.unwrap_or(d.inlier_radius * scale);
     let opts = crate::register::options(&a.model);
     let poses = poses(a.poses);
+    let f32_coordinates = a.round == "f32";
+    let posed = |t: &T4, p: &[f64; 3]| {
+        let q = metrics::apply(t, p);
+        if f32_coordinates {
+            q.map(|v| v as f32 as f64)
+        } else {
+            q
+        }
+    };
 
     let mut csv = match &a.csv {
         Some(f) => {
@@ -446,7 +489,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             );
             writeln!(
                 w,
-                "benchmark,scene,reference,source,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,true_correspondences,seconds,status,confidence,verdict,{}",
+                "benchmark,scene,reference,source,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,true_correspondences,seconds,status,confidence,verdict,deviation_deg,deviation,{}",
                 biequi_core::Signals::NAMES.map(|n| format!("signal_{n}")).join(",")
             )?;
             Some(w)
@@ -475,6 +518,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             }
             let (x, y) = (&cache[&pair.ref_path], &cache[&pair.src_path]);
             let mut row = Vec::with_capacity(poses.len());
+            let mut canonical: Option<T4> = None;
             for pose in &poses {
                 pb.set_message(format!("{scene} {}-{} pose {}", pair.reference, pair.source, pose.id));
                 let (rx, ry) = match pose.rotated {
@@ -482,8 +526,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                     "reference" => (pose.r, metrics::rotation([0.0, 0.0, 1.0], 0.0)),
                     _ => (pose.r, pose.r),
                 };
-                let xs: Vec<[f64; 3]> = x.iter().map(|p| metrics::apply(&rx, p)).collect();
-                let ys: Vec<[f64; 3]> = y.iter().map(|p| metrics::apply(&ry, p)).collect();
+                let xs: Vec<[f64; 3]> = x.iter().map(|p| posed(&rx, p)).collect();
+                let ys: Vec<[f64; 3]> = y.iter().map(|p| posed(&ry, p)).collect();
                 let o = match reg.register_with(&xs, &ys, &opts) {
                     Ok(r) => {
                         // Back to the original frames: x = Rx⁻¹ x', y' = Ry y  ⇒  T = Rx⁻¹ · T' · Ry.
@@ -492,6 +536,9 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                             Yardstick::Info(info) => metrics::transform_error(&pair.gt, &est, info),
                             Yardstick::PointRmse => metrics::point_mse(&pair.gt, &est, y),
                         };
+                        if pose.id == 0 {
+                            canonical = Some(est);
+                        }
                         let ir = metrics::inlier_ratio(
                             &pair.gt,
                             r.correspondences.iter().map(|c| (x[c.ref_index], y[c.src_index])),
@@ -509,6 +556,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                             status: "ok".into(),
                             signals: Some(r.signals),
                             confidence: r.confidence,
+                            deviation: canonical.map(|c| metrics::deviation(&c, &est)),
                         }
                     }
                     Err(e @ biequi_core::Error::NoCorrespondences { .. }) => Outcome {
@@ -524,6 +572,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         signals: None,
                         // Nothing registered: certainly not a correct registration.
                         confidence: reg.confidence_model().map(|_| 0.0),
+                        deviation: None,
                     },
                     Err(e) => {
                         return Err(e).with_context(|| {
@@ -534,7 +583,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                 if let Some(w) = csv.as_mut() {
                     writeln!(
                         w,
-                        "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{},{:.4},{},{},{},{}",
+                        "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{},{:.4},{},{},{},{},{},{}",
                         benchmark,
                         csv_field(scene),
                         csv_field(&pair.reference),
@@ -556,6 +605,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         csv_field(&o.status),
                         o.confidence.map_or(String::new(), |p| format!("{p:.6}")),
                         o.confidence.map_or("", |p| biequi_core::Verdict::of(p).as_str()),
+                        o.deviation.map_or(String::new(), |d| format!("{:.3e}", d.0)),
+                        o.deviation.map_or(String::new(), |d| format!("{:.3e}", d.1)),
                         signal_fields(o.signals.as_ref())
                     )?;
                 }
@@ -585,7 +636,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     });
     if a.json {
         let j = serde_json::json!({
-            "benchmark": benchmark, "weights": label, "poses": a.poses, "rmse_threshold": rmse,
+            "benchmark": benchmark, "weights": label, "poses": a.poses, "round": a.round, "rmse_threshold": rmse,
             "inlier_radius": radius, "scenes": summaries, "overall": all, "confidence": calibration,
         });
         println!("{}", serde_json::to_string_pretty(&j)?);
@@ -641,6 +692,12 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
         ),
         None => println!("confidence: - (the weights carry no confidence model)"),
     }
+    if let (true, Some(deg), Some(dist)) = (rot, all.max_deviation_deg, all.max_deviation) {
+        println!(
+            "largest deviation of a rotated pose's estimate from the canonical one ({} coordinates): {deg:.3e}° and {dist:.3e}",
+            a.round
+        );
+    }
     if let Some(f) = &a.csv {
         println!("wrote {}", f.display());
     }
@@ -683,6 +740,7 @@ mod tests {
             status: "ok".into(),
             signals: None,
             confidence: None,
+            deviation: Some((0.0, 0.0)),
         }
     }
 
