@@ -11,7 +11,7 @@
 use std::time::Instant;
 
 use biequi_core::nalgebra::{Rotation3, Vector3};
-use biequi_core::{synthetic, RegisterOptions, Registrar, Rigid, SplitMix64};
+use biequi_core::{synthetic, Point, RegisterOptions, Registrar, Rigid, SplitMix64};
 
 /// `VmRSS` and `VmHWM` (peak) of this process, MB.
 fn rss_mb() -> (f64, f64) {
@@ -48,7 +48,7 @@ fn main() {
     let reg = Registrar::from_file(weights).unwrap_or_else(|e| panic!("{weights}: {e}"));
 
     let mut rng = SplitMix64::new(2026);
-    let pairs: Vec<(Vec<[f64; 3]>, Vec<[f64; 3]>)> = (0..16)
+    let pairs: Vec<(Vec<Point>, Vec<Point>)> = (0..16)
         .map(|k| {
             let (x, y) = synthetic::room_pair(6_000 + 1_000 * k, 100 + k as u64);
             let axis = Vector3::new(rng.normal(), rng.normal(), rng.normal());
