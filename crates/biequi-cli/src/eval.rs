@@ -77,10 +77,11 @@ pub struct EvalArgs {
     /// Stop after this many pairs (for quick checks).
     #[arg(long, value_name = "N")]
     limit: Option<usize>,
-    /// Success threshold on the RMSE-style error, input units (default 0.2 m, scaled with --voxel-size).
+    /// Success threshold on the RMSE-style error, input units (default 0.2, scaled with a fixed
+    /// --voxel-size; give it for data not in metres when the voxel size is auto).
     #[arg(long, value_name = "M")]
     rmse_threshold: Option<f64>,
-    /// Inlier-ratio radius, input units (default 0.1 m, scaled with --voxel-size).
+    /// Inlier-ratio radius, input units (default 0.1, scaled like --rmse-threshold).
     #[arg(long, value_name = "M")]
     inlier_radius: Option<f64>,
     /// Also score consecutive pairs (j = i + 1), which the official protocol leaves out.
@@ -416,7 +417,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let total: usize = per_scene.iter().map(|(_, p)| p.len()).sum();
     let (reg, label) = crate::model::load(a.model.weights.as_deref())?;
     let model_voxel = reg.config().voxel_size;
-    let scale = a.model.voxel_size.unwrap_or(model_voxel) / model_voxel;
+    let scale = a.model.voxel_size.0.unwrap_or(model_voxel) / model_voxel;
     let d = Thresholds::default();
     let rmse = a.rmse_threshold.unwrap_or(d.rmse * scale);
     let radius = a.inlier_radius.unwrap_or(d.inlier_radius * scale);

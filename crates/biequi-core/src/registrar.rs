@@ -8,8 +8,9 @@ use crate::geometry::{centroid, covariance_eigenvalues, thin, Point, Rigid};
 use crate::lgr::is_inlier;
 use crate::model::{Model, RunParams, Timings, Trace};
 use crate::refine::{icp, verify, DenseFeatures, Surface};
+use crate::voxel::auto_voxel_size;
 use crate::weights::ModelWeights;
-use crate::ModelConfig;
+use crate::{ModelConfig, PointCloud};
 
 /// The per-cloud point cap that `biequi-small` was trained with (`python -m biequi_ref.train --point-limit`,
 /// after thinning at half the voxel size): the default of [`RegisterOptions::max_points`]. Inputs at full
@@ -35,10 +36,12 @@ pub const VERIFY_HYPOTHESES: usize = 16;
 #[derive(Debug, Clone, Default, PartialEq)]
 #[non_exhaustive]
 pub struct RegisterOptions {
-    /// Voxel size of the input data in the input's units. `None` (default): the data is at the model's
-    /// training scale (`config.voxel_size`, metres on 3DMatch-like scans). Otherwise the engine scales
-    /// the inputs by `config.voxel_size / voxel_size` and scales the translation back — exact, since the
-    /// model uses no other absolute length.
+    /// Voxel size of the input data in the input's units: the engine scales the inputs by
+    /// `config.voxel_size / voxel_size` and scales the translation back — exact, since the model uses no
+    /// other absolute length. `None` (default): auto, estimated from the inputs
+    /// ([`voxel::auto_voxel_size`](crate::voxel::auto_voxel_size)); indoor scans in metres get
+    /// `config.voxel_size` (0.025 m for `small`), the model's training scale. The value used is
+    /// [`Registration::voxel_size`].
     pub voxel_size: Option<f64>,
     /// Coarse top-K. Default: `config.num_correspondences` (256 for `small`).
     pub num_correspondences: Option<usize>,
@@ -143,6 +146,9 @@ pub struct Registration {
     pub inlier_ratio: f64,
     /// Superpoints of reference and source.
     pub num_superpoints: [usize; 2],
+    /// The voxel size the inputs were registered at (input units): [`RegisterOptions::voxel_size`] or
+    /// its estimate.
+    pub voxel_size: f64,
     /// Seconds per stage.
     pub timings: Timings,
 }
@@ -273,29 +279,38 @@ impl Registrar {
         &self.model
     }
 
-    /// Register `source` onto `reference` with default options.
-    pub fn register(&self, reference: &[[f64; 3]], source: &[[f64; 3]]) -> Result<Registration> {
+    /// Register `source` onto `reference` with default options. Points: any [`PointCloud`] (slices,
+    /// `Vec`s or arrays of `[f64; 3]`, `[f32; 3]` or `nalgebra::Point3`).
+    pub fn register<R, S>(&self, reference: &R, source: &S) -> Result<Registration>
+    where
+        R: PointCloud + ?Sized,
+        S: PointCloud + ?Sized,
+    {
         self.register_with(reference, source, &RegisterOptions::default())
     }
 
     /// Register with options.
-    pub fn register_with(
-        &self,
-        reference: &[[f64; 3]],
-        source: &[[f64; 3]],
-        opts: &RegisterOptions,
-    ) -> Result<Registration> {
+    pub fn register_with<R, S>(&self, reference: &R, source: &S, opts: &RegisterOptions) -> Result<Registration>
+    where
+        R: PointCloud + ?Sized,
+        S: PointCloud + ?Sized,
+    {
         self.register_traced(reference, source, opts).map(|(r, _)| r)
     }
 
     /// Register and also return every intermediate (model frame: the centred, scaled and thinned inputs;
     /// indices in the trace count within the thinned clouds).
-    pub fn register_traced(
+    pub fn register_traced<R, S>(
         &self,
-        reference: &[[f64; 3]],
-        source: &[[f64; 3]],
+        reference: &R,
+        source: &S,
         opts: &RegisterOptions,
-    ) -> Result<(Registration, Trace)> {
+    ) -> Result<(Registration, Trace)>
+    where
+        R: PointCloud + ?Sized,
+        S: PointCloud + ?Sized,
+    {
+        let (reference, source) = (reference.points_f64(), source.points_f64());
         match opts.threads {
             Some(0) => Err(Error::InvalidOptions("threads must be ≥ 1".into())),
             Some(n) => {
@@ -303,29 +318,26 @@ impl Registrar {
                     .num_threads(n)
                     .build()
                     .map_err(|e| Error::InvalidOptions(format!("cannot build a {n}-thread pool: {e}")))?;
-                pool.install(|| self.run(reference, source, opts))
+                pool.install(|| self.run(&reference, &source, opts))
             }
-            None => self.run(reference, source, opts),
+            None => self.run(&reference, &source, opts),
         }
     }
 
-    fn run(
-        &self,
-        reference: &[[f64; 3]],
-        source: &[[f64; 3]],
-        opts: &RegisterOptions,
-    ) -> Result<(Registration, Trace)> {
+    fn run(&self, reference: &[Point], source: &[Point], opts: &RegisterOptions) -> Result<(Registration, Trace)> {
         let t_all = Instant::now();
         let cfg = &self.model.config;
-        let scale = match opts.voxel_size {
-            None => 1.0,
-            Some(v) if v > 0.0 && v.is_finite() => cfg.voxel_size / v,
+        let voxel_size = match opts.voxel_size {
+            // No estimate: the clouds have no extent, which `prepare` reports as its own error.
+            None => auto_voxel_size(reference, source, cfg.voxel_size).unwrap_or(cfg.voxel_size),
+            Some(v) if v > 0.0 && v.is_finite() => v,
             Some(v) => {
                 return Err(Error::InvalidOptions(format!(
                     "voxel_size must be positive and finite, got {v}"
                 )))
             }
         };
+        let scale = cfg.voxel_size / voxel_size;
         let acceptance = match opts.acceptance_radius {
             None => cfg.acceptance_radius,
             Some(r) if r > 0.0 && r.is_finite() => r * scale,
@@ -427,6 +439,7 @@ impl Registrar {
                 trace.clouds[0].pyramid.indices[l].len(),
                 trace.clouds[1].pyramid.indices[l].len(),
             ],
+            voxel_size,
             timings,
         };
         Ok((reg, trace))

@@ -17,20 +17,12 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
-use biequi_core::{Error as CoreError, RegisterOptions, Registrar};
+use biequi_core::{Error as CoreError, RegisterOptions, Registrar, EMBEDDED_MODEL};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyType};
-
-#[cfg(biequi_embedded_weights)]
-const EMBEDDED: Option<(&str, &[u8])> = Some((
-    env!("BIEQUI_EMBEDDED_WEIGHTS_NAME"),
-    include_bytes!(env!("BIEQUI_EMBEDDED_WEIGHTS_PATH")),
-));
-#[cfg(not(biequi_embedded_weights))]
-const EMBEDDED: Option<(&str, &[u8])> = None;
 
 /// An exception class of `biequi.errors` (falls back to `ValueError` if that module is missing).
 fn raise(py: Python<'_>, class: &str, msg: String) -> PyErr {
@@ -232,10 +224,10 @@ impl PyRegistrar {
         }
         let (bytes, label): (Cow<'_, [u8]>, String) = match weights {
             None => {
-                let (name, b) = EMBEDDED.ok_or_else(|| {
+                let m = EMBEDDED_MODEL.ok_or_else(|| {
                     raise(py, "WeightsError", "this build of biequi has no embedded model (models/biequi-small.safetensors was absent when it was built): pass Registrar(weights=PATH)".into())
                 })?;
-                (Cow::Borrowed(b), format!("embedded {name}"))
+                (Cow::Borrowed(m.bytes), format!("embedded {}", m.name))
             }
             Some(w) => {
                 if let Ok(b) = w.cast::<PyBytes>() {
@@ -373,7 +365,7 @@ fn read_point_cloud<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, 
 /// The name of the embedded weight file, or None.
 #[pyfunction]
 fn embedded_weights() -> Option<&'static str> {
-    EMBEDDED.map(|(n, _)| n)
+    EMBEDDED_MODEL.map(|m| m.name)
 }
 
 #[pymodule]

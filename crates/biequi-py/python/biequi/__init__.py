@@ -90,9 +90,9 @@ class Registrar:
 
     Args:
         weights: a ``.safetensors`` path, its bytes, or ``None`` for the model embedded in the wheel.
-        voxel_size: voxel size of your data in its units. ``None``: the model's own (0.025 m, for
-            3DMatch-like indoor scans). Every length parameter scales with it (object scans ~0.00125,
-            outdoor LiDAR ~0.3); the transform is returned in your units.
+        voxel_size: voxel size of your data in its units. ``None``: estimated per pair from the clouds'
+            extent (indoor scans in metres get the model's own, 0.025). Every length parameter scales
+            with it (object scans ~0.00125, outdoor LiDAR ~0.1); the transform is returned in your units.
         threads: worker threads (default: all cores). Results do not depend on it.
         max_points: thin each cloud to at most this many points, as the training data were (``0``: use
             every point; ``None``: 6000, the training cap of the embedded model).
@@ -100,7 +100,7 @@ class Registrar:
             no verification either; ``None``: 30).
         verify_hypotheses: how many of the model's best hypotheses to verify, after a short ICP each, by
             how well the model's features agree where they overlap, before the final ICP (``0`` or ``1``:
-            the model's winner; ``None``: 8).
+            the model's winner; ``None``: 16).
         num_correspondences, sinkhorn_iterations, acceptance_radius: override the model's values
             (``acceptance_radius`` in your units).
 
@@ -162,7 +162,8 @@ class Registrar:
 
     @property
     def voxel_size(self) -> float:
-        """The input voxel size in use."""
+        """The input voxel size given, or the model's own when ``voxel_size=None`` (auto: each
+        registration estimates it from its pair, the model's own for indoor scans in metres)."""
         v = self._native.voxel_size
         return float(self.config["voxel_size"] if v is None else v)
 
