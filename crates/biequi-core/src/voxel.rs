@@ -109,8 +109,10 @@ mod tests {
             assert_eq!(auto_voxel_size(&xt, &yt, 0.025), base);
             assert_eq!(auto_voxel_size(&yt, &xt, 0.025), base);
         }
+        // the point order only moves the centroid's rounding
         let rev: Vec<Point> = x.iter().rev().copied().collect();
-        assert_eq!(robust_radius(&rev), robust_radius(&x));
+        assert!((robust_radius(&rev) / robust_radius(&x) - 1.0).abs() < 1e-12);
+        assert_eq!(auto_voxel_size(&rev, &y, 0.025), base);
     }
 
     #[test]
