@@ -50,10 +50,10 @@ fn parse_voxel_size(s: &str) -> Result<VoxelSize, String> {
     if s == "auto" {
         return Ok(VoxelSize(None));
     }
-    match s.parse::<f64>() {
-        Ok(v) if v > 0.0 && v.is_finite() => Ok(VoxelSize(Some(v))),
-        _ => Err(format!("{s}: `auto` or a positive length")),
-    }
+    // The range is checked where the value is used, so that the error is one line naming the flag.
+    s.parse::<f64>()
+        .map(|v| VoxelSize(Some(v)))
+        .map_err(|_| format!("{s}: `auto` or a positive length"))
 }
 
 /// Options shared by every command that runs the model.

@@ -88,6 +88,11 @@ fn print_matrix(t: &metrics::T4) {
 }
 
 pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
+    if let Some(v) = a.model.voxel_size.0 {
+        if !(v > 0.0 && v.is_finite()) {
+            return Err(crate::input_error(format!("--voxel-size must be positive, got {v}")));
+        }
+    }
     crate::init_threads(a.model.threads)?;
     let t0 = Instant::now();
     let gt = a.gt.as_deref().map(biequi_io::read_transform).transpose()?;
