@@ -539,11 +539,12 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         if pose.id == 0 {
                             canonical = Some(est);
                         }
-                        let ir = metrics::inlier_ratio(
+                        let true_correspondences = metrics::true_correspondences(
                             &pair.gt,
                             r.correspondences.iter().map(|c| (x[c.ref_index], y[c.src_index])),
                             radius,
                         );
+                        let ir = true_correspondences as f64 / r.correspondences.len().max(1) as f64;
                         Outcome {
                             success: error < rmse * rmse,
                             error,
@@ -551,7 +552,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                             rte: metrics::rte(&pair.gt, &est),
                             inlier_ratio: ir,
                             num_correspondences: r.correspondences.len(),
-                            true_correspondences: (ir * r.correspondences.len() as f64).round() as usize,
+                            true_correspondences,
                             seconds: r.timings.total,
                             status: "ok".into(),
                             signals: Some(r.signals),

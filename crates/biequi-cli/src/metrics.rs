@@ -105,21 +105,14 @@ pub fn apply(t: &T4, p: &[f64; 3]) -> [f64; 3] {
     o
 }
 
-/// Fraction of `(ref, src)` pairs with ‖ref − T_gt·src‖ < radius (0 for no pairs).
-pub fn inlier_ratio(t_gt: &T4, pairs: impl Iterator<Item = ([f64; 3], [f64; 3])>, radius: f64) -> f64 {
-    let (mut n, mut k) = (0usize, 0usize);
-    for (x, y) in pairs {
-        let z = apply(t_gt, &y);
-        n += 1;
-        if (0..3).map(|i| (x[i] - z[i]).powi(2)).sum::<f64>() < radius * radius {
-            k += 1;
-        }
-    }
-    if n == 0 {
-        0.0
-    } else {
-        k as f64 / n as f64
-    }
+/// How many `(ref, src)` pairs have ‖ref − T_gt·src‖ < radius: the true correspondences.
+pub fn true_correspondences(t_gt: &T4, pairs: impl Iterator<Item = ([f64; 3], [f64; 3])>, radius: f64) -> usize {
+    pairs
+        .filter(|(x, y)| {
+            let z = apply(t_gt, y);
+            (0..3).map(|i| (x[i] - z[i]).powi(2)).sum::<f64>() < radius * radius
+        })
+        .count()
 }
 
 /// Rotation by `angle` radians about a unit `axis`, as a homogeneous transform.
@@ -263,7 +256,7 @@ mod tests {
         let back = mul(&t, &id);
         assert!((0..4).all(|i| (back[i][i] - 1.0).abs() < 1e-12));
         assert_eq!(
-            inlier_ratio(
+            true_correspondences(
                 &[
                     [1.0, 0.0, 0.0, 0.0],
                     [0.0, 1.0, 0.0, 0.0],
@@ -273,7 +266,7 @@ mod tests {
                 pairs.into_iter(),
                 0.1
             ),
-            0.5
+            1
         );
     }
 
