@@ -23,13 +23,13 @@ fn good() -> Vec<[f64; 3]> {
 fn empty_clouds() {
     let r = registrar();
     assert!(matches!(
-        r.register(&[], &good()),
+        r.register(&Vec::<[f64; 3]>::new(), &good()),
         Err(Error::EmptyCloud {
             cloud: Cloud::Reference
         })
     ));
     assert!(matches!(
-        r.register(&good(), &[]),
+        r.register(&good(), &Vec::<[f64; 3]>::new()),
         Err(Error::EmptyCloud { cloud: Cloud::Source })
     ));
 }
@@ -83,11 +83,12 @@ fn identical_collinear_and_too_few() {
             kind: Degeneracy::Collinear
         })
     ));
-    // a small blob: too few superpoints (radius 0.2 m) at the last level
+    // a small blob: too few superpoints (radius 0.2 m) at the last level at the model's scale (the auto
+    // voxel size would enlarge it)
     let blob: Vec<[f64; 3]> = (0..400)
         .map(|_| [rng.uniform() * 0.3, rng.uniform() * 0.3, rng.uniform() * 0.3])
         .collect();
-    match r.register(&blob, &good()) {
+    match r.register_with(&blob, &good(), &RegisterOptions::default().with_voxel_size(0.025)) {
         Err(Error::TooFewPoints {
             cloud: Cloud::Reference,
             level,

@@ -69,8 +69,34 @@ fn a_cloud_prepared_with_other_options_is_refused() {
         other => panic!("expected InvalidOptions, got {:?}", other.map(|r| r.t_ref_src)),
     }
     // the errors of preparation name the role given
-    match reg.prepare(&[], Cloud::Source) {
+    match reg.prepare(&[] as &[[f64; 3]], Cloud::Source) {
         Err(Error::EmptyCloud { cloud }) => assert_eq!(cloud, Cloud::Source),
         other => panic!("expected EmptyCloud, got {:?}", other.map(|p| p.frame().points.len())),
+    }
+}
+
+#[test]
+fn with_an_automatic_voxel_size_a_prepared_cloud_brings_its_own() {
+    let reg = Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 5)).unwrap();
+    let (x, y) = room_pair(20_000, 4);
+    // 40× the training scale: the estimate leaves the model's own voxel size
+    let big = |p: &[[f64; 3]]| p.iter().map(|q| q.map(|v| v * 40.0)).collect::<Vec<_>>();
+    let (x, y) = (big(&x), big(&y));
+    let opts = RegisterOptions::default().with_threads(2);
+    let px = reg.prepare_with(&x, Cloud::Reference, &opts).unwrap();
+    let model_voxel = reg.config().voxel_size;
+    let own = biequi::voxel::voxel_for_radius(biequi::voxel::robust_radius(&x), model_voxel).unwrap();
+    assert_eq!(px.voxel_size(), own);
+    assert!(own > 10.0 * model_voxel, "{own}");
+    let at_own = untimed(reg.register_with(&x, &y, &opts.clone().with_voxel_size(own)));
+    assert!(at_own.is_ok(), "{at_own:?}");
+    assert_eq!(untimed(reg.register_prepared(&px, &y, &opts)), at_own);
+    assert_eq!(reg.register_prepared(&px, &y, &opts).unwrap().voxel_size, own);
+    // a source prepared at another size cannot join it
+    let small: Vec<[f64; 3]> = y.iter().map(|q| q.map(|v| v / 40.0)).collect();
+    let ps = reg.prepare_with(&small, Cloud::Source, &opts).unwrap();
+    match reg.register_prepared(&px, &ps, &opts) {
+        Err(Error::InvalidOptions(m)) => assert!(m.contains("prepared source"), "{m}"),
+        other => panic!("expected InvalidOptions, got {:?}", other.map(|r| r.t_ref_src)),
     }
 }

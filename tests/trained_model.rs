@@ -37,8 +37,9 @@ fn shipped_model_loads_and_registers() {
 }
 
 /// Bunny scans are metres at 1/20 of 3DMatch's lengths: the voxel size and the success threshold (RMSE of the
-/// source points under the estimate against the ground truth, 0.2 m at 3DMatch scale) scale alike, as in
-/// `biequi eval ../shared/data/bunny/pairs.tsv --voxel-size 0.00125`.
+/// source points under the estimate against the ground truth, 0.2 m at 3DMatch scale) scale alike. The
+/// registrations use the default auto voxel size, as `biequi eval ../shared/data/bunny/pairs.tsv
+/// --rmse-threshold 0.01 --inlier-radius 0.005` does, which must land near this.
 const BUNNY_VOXEL: f64 = 0.00125;
 
 /// Of the 23 pairs the shipped file registers 22 and FPFH + RANSAC 22 (models/README.md); earlier files
@@ -54,12 +55,16 @@ fn shipped_model_registers_most_real_bunny_pairs() {
         return;
     }
     let scale = BUNNY_VOXEL / reg.config().voxel_size;
-    let options = RegisterOptions::default().with_voxel_size(BUNNY_VOXEL);
     let mut registered = 0;
     for (name, x, y, gt) in &pairs {
         let gt = Rigid::from_array(gt);
-        let rmse = match reg.register_with(x, y, &options) {
+        let rmse = match reg.register(x, y) {
             Ok(r) => {
+                assert!(
+                    (r.voxel_size / BUNNY_VOXEL - 1.0).abs() < 0.2,
+                    "{name}: auto voxel size {}",
+                    r.voxel_size
+                );
                 let est = r.rigid();
                 let sq: f64 = y
                     .iter()

@@ -1,6 +1,6 @@
 """The calibrated confidence of a registration: collect the engine's signals, fit, report.
 
-    python -m biequi_ref.confidence collect              # synthetic fitting/test sets and real checks → CSVs
+    python -m biequi_ref.confidence collect [--weights W]  # synthetic fitting/test sets and real checks → CSVs
     python -m biequi_ref.confidence fit WEIGHTS [--out OUT]  # fit on the synthetic fitting set, store in OUT's metadata
     python -m biequi_ref.confidence report WEIGHTS [--png docs/confidence-reliability.png]
     (or `python python/biequi_ref/confidence.py report ...`: numpy and matplotlib suffice, no torch)
@@ -185,10 +185,11 @@ def synth(out, split, seed, scenes, assets):
     return out
 
 
-def evaluate(target, csv_out, threads, extra=()):
+def evaluate(target, csv_out, a, extra=()):
     if csv_out.exists():
         return
-    cmd = [str(BIN), "eval", str(target), "--csv", str(csv_out) + ".part", "--threads", str(threads), *extra]
+    weights = ["--weights", a.weights] if a.weights else []
+    cmd = [str(BIN), "eval", str(target), "--csv", str(csv_out) + ".part", "--threads", str(a.threads), *weights, *extra]
     print("+", " ".join(cmd), file=sys.stderr)
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     os.replace(str(csv_out) + ".part", csv_out)
@@ -213,12 +214,12 @@ def collect(a):
             continue
         for k, root in enumerate(roots):
             for bench in ("3DMatch", "3DLoMatch"):
-                evaluate(root, OUT / f"{group}-{k}-{bench}.csv", a.threads, ["--benchmark", bench])
+                evaluate(root, OUT / f"{group}-{k}-{bench}.csv", a, ["--benchmark", bench])
         tsv = OUT / f"{group}-nonoverlap.tsv"
         if not tsv.exists():
             extra = [SHARED / "data" / "3dmatch"] if group == "real" and (SHARED / "data" / "3dmatch").exists() else []
             write_pairs(tsv, non_overlapping(roots + extra, a.non_overlapping[group], seed=len(group)))
-        evaluate(tsv, OUT / f"{group}-nonoverlap.csv", a.threads)
+        evaluate(tsv, OUT / f"{group}-nonoverlap.csv", a)
 
 
 # ---------------------------------------------------------------- fit
@@ -430,6 +431,7 @@ def main():
     sub = ap.add_subparsers(dest="command", required=True)
     c = sub.add_parser("collect")
     c.add_argument("--threads", type=int, default=2)
+    c.add_argument("--weights", help="weight file to register with (default: the model embedded in the binary)")
     c.add_argument("--fit-scenes", type=int, default=6)
     c.add_argument("--synthetic-only", action="store_true")
     c.add_argument("--no-meshes", action="store_true", help="primitive scenes only (faster)")

@@ -25,7 +25,7 @@ pub fn register_at_scale(
 ) -> (Registration, Registration) {
     let scaled = |p: &[[f64; 3]]| -> Vec<[f64; 3]> { p.iter().map(|q| [q[0] * s, q[1] * s, q[2] * s]).collect() };
     let base = reg.register_with(x, y, opts).unwrap();
-    let voxel = opts.voxel_size.unwrap_or(reg.config().voxel_size);
+    let voxel = base.voxel_size;
     let small = reg
         .register_with(&scaled(x), &scaled(y), &opts.clone().with_voxel_size(voxel * s))
         .unwrap();

@@ -87,10 +87,11 @@ pub struct EvalArgs {
     /// Stop after this many pairs (for quick checks).
     #[arg(long, value_name = "N")]
     limit: Option<usize>,
-    /// Success threshold on the RMSE-style error, input units (default 0.2 m, scaled with --voxel-size).
+    /// Success threshold on the RMSE-style error, input units (default: 0.2 at the model's voxel size,
+    /// scaled with the voxel size each pair is registered at).
     #[arg(long, value_name = "M")]
     rmse_threshold: Option<f64>,
-    /// Inlier-ratio radius, input units (default 0.1 m, scaled with --voxel-size).
+    /// Inlier-ratio radius, input units (default 0.1, scaled like --rmse-threshold).
     #[arg(long, value_name = "M")]
     inlier_radius: Option<f64>,
     /// Also score consecutive pairs (j = i + 1), which the official protocol leaves out.
@@ -466,10 +467,25 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let total: usize = per_scene.iter().map(|(_, p)| p.len()).sum();
     let (reg, label) = crate::model::load(a.model.weights.as_deref())?;
     let model_voxel = reg.config().voxel_size;
-    let scale = a.model.voxel_size.unwrap_or(model_voxel) / model_voxel;
     let d = Thresholds::default();
-    let rmse = a.rmse_threshold.unwrap_or(d.rmse * scale);
-    let radius = a.inlier_radius.unwrap_or(d.inlier_radius * scale);
+    // The benchmark's thresholds scale with the voxel size each pair is registered at (auto or given).
+    let at_voxel = |given: Option<f64>, at_model: f64, voxel: f64| given.unwrap_or(at_model * voxel / model_voxel);
+    let (rmse, radius) = match a.model.voxel_size.0 {
+        Some(v) => (
+            serde_json::json!(at_voxel(a.rmse_threshold, d.rmse, v)),
+            serde_json::json!(at_voxel(a.inlier_radius, d.inlier_radius, v)),
+        ),
+        None => (
+            a.rmse_threshold
+                .map_or(serde_json::json!(format!("{} × voxel / {model_voxel}", d.rmse)), |t| {
+                    t.into()
+                }),
+            a.inlier_radius.map_or(
+                serde_json::json!(format!("{} × voxel / {model_voxel}", d.inlier_radius)),
+                |t| t.into(),
+            ),
+        ),
+    };
     let opts = crate::register::options(&a.model);
     let poses = poses(a.poses);
     let f32_coordinates = a.round == "f32";
@@ -530,6 +546,8 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                 let ys: Vec<[f64; 3]> = y.iter().map(|p| posed(&ry, p)).collect();
                 let o = match reg.register_with(&xs, &ys, &opts) {
                     Ok(r) => {
+                        let rmse = at_voxel(a.rmse_threshold, d.rmse, r.voxel_size);
+                        let radius = at_voxel(a.inlier_radius, d.inlier_radius, r.voxel_size);
                         // Back to the original frames: x = Rx⁻¹ x', y' = Ry y  ⇒  T = Rx⁻¹ · T' · Ry.
                         let est = metrics::mul(&metrics::inv(&rx), &metrics::mul(&r.t_ref_src, &ry));
                         let error = match &pair.yardstick {
@@ -645,8 +663,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     }
     let test = if is_pair_list { "point RMSE" } else { "eᵀΣe/Σ₀₀" };
     println!(
-        "{benchmark} on {} ({label}); success: {test} < {rmse}²; IR radius {radius}",
-        a.dir.display()
+        "{benchmark} on {} ({label}); success: {test} < ({})²; IR radius {}",
+        a.dir.display(),
+        shown(&rmse),
+        shown(&radius)
     );
     let rot = a.poses > 1;
     let mut head = format!(
@@ -810,4 +830,9 @@ mod tests {
         (0..6).for_each(|k| info[k][k] = 1000.0);
         assert!(metrics::transform_error(&gt, &back, &info) < 1e-20);
     }
+}
+
+/// A threshold as the summary prints it: a number, or the rule that gives each pair's.
+fn shown(v: &serde_json::Value) -> String {
+    v.as_str().map_or_else(|| v.to_string(), str::to_string)
 }

@@ -43,34 +43,48 @@ enum Command {
     Config(model::ConfigArgs),
 }
 
+/// `--voxel-size`: a fixed length, or `None` for auto.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VoxelSize(pub Option<f64>);
+
+fn parse_voxel_size(s: &str) -> Result<VoxelSize, String> {
+    if s == "auto" {
+        return Ok(VoxelSize(None));
+    }
+    // The range is checked where the value is used, so that the error is one line naming the flag.
+    s.parse::<f64>()
+        .map(|v| VoxelSize(Some(v)))
+        .map_err(|_| format!("{s}: `auto` or a positive length"))
+}
+
 /// Options shared by every command that runs the model.
 #[derive(Args, Debug, Clone)]
 pub struct ModelArgs {
     /// Weight file (.safetensors). Default: the model embedded at build time.
     #[arg(long, value_name = "FILE")]
     pub weights: Option<PathBuf>,
-    /// Voxel size of the input data, in its units (default: the model's, 0.025 m for 3DMatch-like
-    /// indoor scans). Every length parameter scales with it: e.g. 0.00125 for the Stanford bunny,
-    /// 0.3 for outdoor LiDAR.
-    #[arg(long, value_name = "M")]
-    pub voxel_size: Option<f64>,
+    /// Voxel size of the input data, in its units, or `auto`: estimated per pair from the clouds'
+    /// extent (indoor scans in metres get the model's own, 0.025). Every length parameter scales with
+    /// it: e.g. 0.00125 for the Stanford bunny, 0.3 for outdoor LiDAR.
+    #[arg(long, value_name = "M|auto", default_value = "auto", value_parser = parse_voxel_size)]
+    pub voxel_size: VoxelSize,
     /// Coarse superpoint matches whose patches are matched point to point (default: the weight file's
     /// `num_correspondences`; `biequi config` prints it).
     #[arg(long, value_name = "K")]
     pub num_correspondences: Option<usize>,
-    /// Thin each cloud to at most N points, as the training data were (0: use every point; default:
-    /// 6000, the training cap of biequi-small).
-    #[arg(long, value_name = "N")]
-    pub max_points: Option<usize>,
+    /// Thin each cloud to at most N points, as the training data were (0: use every point; the default
+    /// is the training cap of biequi-small).
+    #[arg(long, value_name = "N", default_value_t = biequi_core::TRAINING_POINT_LIMIT)]
+    pub max_points: usize,
     /// Iterations of the final ICP refinement (0: the model's local-to-global transform as it is, no
-    /// verification either; default: 30).
-    #[arg(long, value_name = "N")]
-    pub refine_iterations: Option<usize>,
+    /// verification either).
+    #[arg(long, value_name = "N", default_value_t = biequi_core::REFINE_ITERATIONS)]
+    pub refine_iterations: usize,
     /// How many of the best local-to-global hypotheses to verify, after a short ICP each, by how well the
     /// model's features agree where they overlap, before the final ICP (0 or 1: the local-to-global
-    /// winner; default: 16).
-    #[arg(long, value_name = "N")]
-    pub verify_hypotheses: Option<usize>,
+    /// winner).
+    #[arg(long, value_name = "N", default_value_t = biequi_core::VERIFY_HYPOTHESES)]
+    pub verify_hypotheses: usize,
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,

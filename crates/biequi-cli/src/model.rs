@@ -3,20 +3,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
-use biequi_core::{ModelConfig, ModelWeights, Registrar};
+use biequi_core::{ModelConfig, ModelWeights, Registrar, EMBEDDED_MODEL};
 use clap::Args;
 
 use crate::input_error;
-
-/// The weight file embedded at build time (see build.rs): `(file name, bytes)`.
-#[cfg(biequi_embedded_weights)]
-pub const EMBEDDED: Option<(&str, &[u8])> = Some((
-    env!("BIEQUI_EMBEDDED_WEIGHTS_NAME"),
-    include_bytes!(env!("BIEQUI_EMBEDDED_WEIGHTS_PATH")),
-));
-/// No weight file was embedded (models/biequi-small.safetensors was absent at build time).
-#[cfg(not(biequi_embedded_weights))]
-pub const EMBEDDED: Option<(&str, &[u8])> = None;
 
 const NO_EMBEDDED: &str = "this build has no embedded model (models/biequi-small.safetensors was absent when it was built): pass --weights FILE";
 
@@ -28,8 +18,8 @@ pub fn weight_bytes(path: Option<&Path>) -> anyhow::Result<(std::borrow::Cow<'st
             Ok((b.into(), p.display().to_string()))
         }
         None => {
-            let (name, bytes) = EMBEDDED.ok_or_else(|| input_error(NO_EMBEDDED))?;
-            Ok((bytes.into(), format!("embedded {name}")))
+            let m = EMBEDDED_MODEL.ok_or_else(|| input_error(NO_EMBEDDED))?;
+            Ok((m.bytes.into(), format!("embedded {}", m.name)))
         }
     }
 }
@@ -164,12 +154,15 @@ pub struct ConfigArgs {
 }
 
 pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
-    let (cfg, source) = match (&a.weights, EMBEDDED) {
+    let (cfg, source) = match (&a.weights, EMBEDDED_MODEL) {
         (Some(p), _) => {
             let (b, l) = weight_bytes(Some(p))?;
             (ModelWeights::from_bytes(&b).with_context(|| l.clone())?.config, l)
         }
-        (None, Some((name, b))) => (ModelWeights::from_bytes(b)?.config, format!("embedded {name}")),
+        (None, Some(m)) => (
+            ModelWeights::from_bytes(m.bytes)?.config,
+            format!("embedded {}", m.name),
+        ),
         (None, None) => (
             ModelConfig::small(),
             "ModelConfig::small (no embedded model in this build)".to_string(),
@@ -181,7 +174,8 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
         let j = serde_json::json!({
             "model_source": source,
             "register": {
-                "voxel_size": cfg.voxel_size,
+                "voxel_size": "auto",
+                "model_voxel_size": cfg.voxel_size,
                 "num_correspondences": cfg.num_correspondences,
                 "sinkhorn_iterations": cfg.sinkhorn_iterations,
                 "acceptance_radius": cfg.acceptance_radius,
@@ -201,7 +195,10 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
     println!("# biequi defaults; model: {source}");
     println!("[register]");
     println!(
-        "voxel_size = {:<18} # m: voxel size of the input (--voxel-size); every length below scales with it",
+        "voxel_size = \"auto\"             # --voxel-size M|auto: auto estimates it per pair from the clouds' extent"
+    );
+    println!(
+        "model_voxel_size = {:<12} # m: what auto picks for indoor scans in metres; every length below scales with the voxel size",
         cfg.voxel_size
     );
     println!(

@@ -70,21 +70,15 @@ pub fn read_cloud(path: &Path, quiet: bool) -> anyhow::Result<Vec<[f64; 3]>> {
 }
 
 pub fn options(m: &ModelArgs) -> RegisterOptions {
-    let mut o = RegisterOptions::default();
-    if let Some(v) = m.voxel_size {
+    let mut o = RegisterOptions::default()
+        .with_max_points(m.max_points)
+        .with_refine_iterations(m.refine_iterations)
+        .with_verify_hypotheses(m.verify_hypotheses);
+    if let Some(v) = m.voxel_size.0 {
         o = o.with_voxel_size(v);
     }
     if let Some(k) = m.num_correspondences {
         o = o.with_num_correspondences(k);
-    }
-    if let Some(n) = m.max_points {
-        o = o.with_max_points(n);
-    }
-    if let Some(n) = m.refine_iterations {
-        o = o.with_refine_iterations(n);
-    }
-    if let Some(n) = m.verify_hypotheses {
-        o = o.with_verify_hypotheses(n);
     }
     o
 }
@@ -107,7 +101,7 @@ fn print_matrix(t: &metrics::T4) {
 }
 
 pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
-    if let Some(v) = a.model.voxel_size {
+    if let Some(v) = a.model.voxel_size.0 {
         if !(v > 0.0 && v.is_finite()) {
             return Err(crate::input_error(format!("--voxel-size must be positive, got {v}")));
         }
@@ -159,6 +153,8 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
             "verdict": r.verdict,
             "below_min_confidence": below.is_some(),
             "signals": r.signals,
+            "voxel_size": r.voxel_size,
+            "voxel_size_auto": a.model.voxel_size.0.is_none(),
             "timings": timings_json(&r.timings),
             "read_seconds": read_s,
             "load_seconds": load_s,
@@ -184,6 +180,11 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
             y.len(),
             r.num_superpoints[0],
             r.num_superpoints[1]
+        );
+        println!(
+            "voxel size    {}{}",
+            r.voxel_size,
+            if a.model.voxel_size.0.is_none() { " (auto)" } else { "" }
         );
         let tm = &r.timings;
         println!(

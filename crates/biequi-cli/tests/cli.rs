@@ -290,7 +290,7 @@ fn info_and_config() {
     assert!(o.status.success());
     let out = String::from_utf8(o.stdout).unwrap();
     assert!(
-        out.contains("voxel_size = 0.025") && out.contains("[eval]") && out.contains("rmse_threshold = 0.2"),
+        out.contains("model_voxel_size = 0.025") && out.contains("[eval]") && out.contains("rmse_threshold = 0.2"),
         "{out}"
     );
     let o = biequi(&["config", "--json", "--weights", s(&w)]);

@@ -103,6 +103,10 @@ pub enum WeightsError {
         /// Sorted names of the unused tensors.
         names: Vec<String>,
     },
+    /// [`Registrar::embedded`](crate::Registrar::embedded) in a build without an embedded model
+    /// (models/biequi-small.safetensors was absent when it was built).
+    #[error("this build has no embedded model (models/biequi-small.safetensors was absent when it was built): load a weight file")]
+    NotEmbedded,
 }
 
 /// Every failure of loading or registration.

@@ -30,8 +30,11 @@
 pub mod backbone;
 pub mod confidence;
 pub mod config;
+#[cfg(feature = "embedded-model")]
+pub mod embedded;
 pub mod error;
 pub mod geometry;
+pub mod interop;
 pub mod layers;
 pub mod lgr;
 pub mod matching;
@@ -41,12 +44,16 @@ pub mod registrar;
 pub mod synthetic;
 pub mod tensor;
 pub mod transformer;
+pub mod voxel;
 pub mod weights;
 
 pub use confidence::{ConfidenceModel, Signals, Verdict};
 pub use config::ModelConfig;
+#[cfg(feature = "embedded-model")]
+pub use embedded::{EmbeddedModel, EMBEDDED_MODEL};
 pub use error::{Cloud, Degeneracy, Error, Result, WeightsError};
 pub use geometry::{Point, Rigid};
+pub use interop::{PointCloud, PointCoords};
 pub use model::{EncodedCloud, Model, Timings, Trace};
 /// Re-exported so callers can use [`Rigid`] without a version mismatch.
 pub use nalgebra;

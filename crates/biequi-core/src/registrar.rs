@@ -14,8 +14,9 @@ use crate::geometry::{centroid, covariance_eigenvalues, thin, Point, Rigid};
 use crate::lgr::is_inlier;
 use crate::model::{join_timed, EncodedCloud, Model, RunParams, Timings, Trace};
 use crate::refine::{icp, point_normals, verify, DenseFeatures, Surface};
+use crate::voxel::{auto_voxel_size, robust_radius, voxel_for_radius};
 use crate::weights::ModelWeights;
-use crate::ModelConfig;
+use crate::{ModelConfig, PointCloud};
 
 /// The per-cloud point cap that `biequi-small` was trained with (`python -m biequi_ref.train --point-limit`,
 /// after thinning at half the voxel size): the default of [`RegisterOptions::max_points`]. Inputs at full
@@ -41,10 +42,13 @@ pub const VERIFY_HYPOTHESES: usize = 16;
 #[derive(Debug, Clone, Default, PartialEq)]
 #[non_exhaustive]
 pub struct RegisterOptions {
-    /// Voxel size of the input data in the input's units. `None` (default): the data is at the model's
-    /// training scale (`config.voxel_size`, metres on 3DMatch-like scans). Otherwise the engine scales
-    /// the inputs by `config.voxel_size / voxel_size` and scales the translation back — exact, since the
-    /// model uses no other absolute length.
+    /// Voxel size of the input data in the input's units: the engine scales the inputs by
+    /// `config.voxel_size / voxel_size` and scales the translation back — exact, since the model uses no
+    /// other absolute length. `None` (default): auto, estimated from the inputs
+    /// ([`voxel::auto_voxel_size`](crate::voxel::auto_voxel_size)); indoor scans in metres get
+    /// `config.voxel_size` (0.025 m for `small`), the model's training scale. A [`PreparedCloud`] carries
+    /// the size it was prepared at ([`PreparedCloud::voxel_size`]), and with `None` that size is the
+    /// pair's. The value used is [`Registration::voxel_size`].
     pub voxel_size: Option<f64>,
     /// Coarse top-K. Default: `config.num_correspondences` (256 for `small`).
     pub num_correspondences: Option<usize>,
@@ -149,6 +153,9 @@ pub struct Registration {
     pub inlier_ratio: f64,
     /// Superpoints of reference and source.
     pub num_superpoints: [usize; 2],
+    /// The voxel size the inputs were registered at (input units): [`RegisterOptions::voxel_size`] or
+    /// its estimate.
+    pub voxel_size: f64,
     /// What the engine measured of its own answer; pose-invariant.
     pub signals: Signals,
     /// The probability that `t_ref_src` meets the 3DMatch criterion (RMSE below 0.2 m at model scale),
@@ -304,24 +311,29 @@ impl Registrar {
         &self.model
     }
 
-    /// Register `source` onto `reference` with default options.
-    pub fn register(&self, reference: &[[f64; 3]], source: &[[f64; 3]]) -> Result<Registration> {
+    /// Register `source` onto `reference` with default options. Points: any [`PointCloud`] (slices,
+    /// `Vec`s or arrays of `[f64; 3]`, `[f32; 3]` or `nalgebra::Point3`).
+    pub fn register<R, S>(&self, reference: &R, source: &S) -> Result<Registration>
+    where
+        R: PointCloud + ?Sized,
+        S: PointCloud + ?Sized,
+    {
         self.register_with(reference, source, &RegisterOptions::default())
     }
 
     /// Register with options.
-    pub fn register_with(
-        &self,
-        reference: &[[f64; 3]],
-        source: &[[f64; 3]],
-        opts: &RegisterOptions,
-    ) -> Result<Registration> {
+    pub fn register_with<R, S>(&self, reference: &R, source: &S, opts: &RegisterOptions) -> Result<Registration>
+    where
+        R: PointCloud + ?Sized,
+        S: PointCloud + ?Sized,
+    {
         self.register_prepared(reference, source, opts)
     }
 
     /// Register with either cloud raw points or a [`PreparedCloud`] (from [`Registrar::prepare_with`] with
-    /// the same `voxel_size` and `max_points`): the result is bitwise that of [`Registrar::register_with`]
-    /// on the raw points, while the prepared cloud's own stages are not run again. Its stages' timings are
+    /// the same `max_points`, and the same `voxel_size` or `None`): the result is bitwise that of
+    /// [`Registrar::register_with`] on the raw points at [`PreparedCloud::voxel_size`], while the prepared
+    /// cloud's own stages are not run again. Its stages' timings are
     /// not in this call's [`Registration::timings`] ([`PreparedCloud::timings`] has them).
     ///
     /// ```
@@ -354,33 +366,52 @@ impl Registrar {
 
     /// Register and also return every intermediate (model frame: the centred, scaled and thinned inputs;
     /// indices in the trace count within the thinned clouds).
-    pub fn register_traced(
+    pub fn register_traced<R, S>(
         &self,
-        reference: &[[f64; 3]],
-        source: &[[f64; 3]],
+        reference: &R,
+        source: &S,
         opts: &RegisterOptions,
-    ) -> Result<(Registration, Trace)> {
-        let (r, trace) = self.in_pool(opts, || self.run(reference.into(), source.into(), opts, true))?;
+    ) -> Result<(Registration, Trace)>
+    where
+        R: PointCloud + ?Sized,
+        S: PointCloud + ?Sized,
+    {
+        let (reference, source) = (CloudInput::from(reference), CloudInput::from(source));
+        let (r, trace) = self.in_pool(opts, || self.run(reference, source, opts, true))?;
         Ok((r, trace.expect("a traced run keeps its trace")))
     }
 
     /// Bring one cloud through every stage that depends on it alone, with default options; `role` only
     /// names the cloud in errors. See [`Registrar::prepare_with`].
-    pub fn prepare(&self, points: &[[f64; 3]], role: Cloud) -> Result<PreparedCloud> {
+    pub fn prepare<P: PointCloud + ?Sized>(&self, points: &P, role: Cloud) -> Result<PreparedCloud> {
         self.prepare_with(points, role, &RegisterOptions::default())
     }
 
     /// Bring one cloud through every stage that depends on it alone (checks, centring, scaling, thinning,
     /// pyramid and neighbourhoods, backbone and fine features, patches, ICP normals) for
-    /// [`Registrar::register_prepared`] as reference or source, any number of times. `opts.voxel_size` and
-    /// `opts.max_points` shape the result and must match the options of the registrations that use it;
-    /// `opts.threads` as in registration. `role` only names the cloud in errors.
-    pub fn prepare_with(&self, points: &[[f64; 3]], role: Cloud, opts: &RegisterOptions) -> Result<PreparedCloud> {
-        let settings = self.settings(opts)?;
+    /// [`Registrar::register_prepared`] as reference or source, any number of times. `opts.voxel_size`
+    /// (`None`: auto, estimated from this cloud alone) and `opts.max_points` shape the result, which the
+    /// registrations that use it must not contradict; `opts.threads` as in registration. `role` only names
+    /// the cloud in errors.
+    pub fn prepare_with<P: PointCloud + ?Sized>(
+        &self,
+        points: &P,
+        role: Cloud,
+        opts: &RegisterOptions,
+    ) -> Result<PreparedCloud> {
+        let points = points.points_f64();
+        let voxel_size = match opts.voxel_size {
+            None => {
+                let model_voxel = self.model.config.voxel_size;
+                voxel_for_radius(robust_radius(&points), model_voxel).unwrap_or(model_voxel)
+            }
+            Some(v) => checked_voxel(v)?,
+        };
+        let settings = self.settings(opts, voxel_size)?;
         self.in_pool(opts, || {
             let t = Instant::now();
             let mut timings = Timings::default();
-            let prepared = self.prepare_cloud(points, role, &settings, &mut timings)?;
+            let prepared = self.prepare_cloud(&points, role, &settings, &mut timings)?;
             let t_normals = Instant::now();
             prepared.normals();
             timings.refine = t_normals.elapsed().as_secs_f64();
@@ -402,18 +433,27 @@ impl Registrar {
         }
     }
 
-    /// The options in model units, checked.
-    fn settings(&self, opts: &RegisterOptions) -> Result<Settings> {
+    /// [`voxel::auto_voxel_size`](crate::voxel::auto_voxel_size) of a pair; the model's own voxel when
+    /// the clouds have no extent, which [`prepare`] rejects with its own error.
+    fn auto_voxel(&self, reference: &[Point], source: &[Point]) -> f64 {
+        let model_voxel = self.model.config.voxel_size;
+        auto_voxel_size(reference, source, model_voxel).unwrap_or(model_voxel)
+    }
+
+    /// The voxel size (input units) of a registration: the option, else a prepared cloud's own, else the
+    /// pair's estimate. Two prepared clouds that disagree are reported by [`Registrar::prepared`].
+    fn pair_voxel(&self, opts: &RegisterOptions, reference: &CloudInput<'_>, source: &CloudInput<'_>) -> Result<f64> {
+        match (opts.voxel_size, reference, source) {
+            (Some(v), ..) => checked_voxel(v),
+            (None, CloudInput::Prepared(p), _) | (None, _, CloudInput::Prepared(p)) => Ok(p.voxel_size),
+            (None, CloudInput::Points(x), CloudInput::Points(y)) => Ok(self.auto_voxel(x, y)),
+        }
+    }
+
+    /// The options in model units for inputs at `voxel_size` (checked by the caller), checked.
+    fn settings(&self, opts: &RegisterOptions, voxel_size: f64) -> Result<Settings> {
         let cfg = &self.model.config;
-        let scale = match opts.voxel_size {
-            None => 1.0,
-            Some(v) if v > 0.0 && v.is_finite() => cfg.voxel_size / v,
-            Some(v) => {
-                return Err(Error::InvalidOptions(format!(
-                    "voxel_size must be positive and finite, got {v}"
-                )))
-            }
-        };
+        let scale = cfg.voxel_size / voxel_size;
         let acceptance = match opts.acceptance_radius {
             None => cfg.acceptance_radius,
             Some(r) if r > 0.0 && r.is_finite() => r * scale,
@@ -432,6 +472,7 @@ impl Registrar {
             return Err(Error::InvalidOptions("num_correspondences must be ≥ 1".into()));
         }
         Ok(Settings {
+            voxel_size,
             scale,
             max_points: opts.max_points.unwrap_or(TRAINING_POINT_LIMIT),
             params,
@@ -458,6 +499,7 @@ impl Registrar {
             encoded,
             normals: OnceLock::new(),
             model_id: self.id,
+            voxel_size: settings.voxel_size,
             scale: settings.scale,
             max_points: settings.max_points,
             timings: Timings::default(),
@@ -473,7 +515,7 @@ impl Registrar {
         timings: &mut Timings,
     ) -> Result<Cow<'a, PreparedCloud>> {
         match input {
-            CloudInput::Points(p) => Ok(Cow::Owned(self.prepare_cloud(p, role, settings, timings)?)),
+            CloudInput::Points(p) => Ok(Cow::Owned(self.prepare_cloud(&p, role, settings, timings)?)),
             CloudInput::Prepared(p) if p.model_id != self.id => Err(Error::InvalidOptions(format!(
                 "the prepared {role} was made by another Registrar: prepare it with this one"
             ))),
@@ -481,9 +523,9 @@ impl Registrar {
                 Ok(Cow::Borrowed(p))
             }
             CloudInput::Prepared(p) => Err(Error::InvalidOptions(format!(
-                "the prepared {role} was made at {} model units per input unit and max_points {}, \
-                 this registration asks for {} and {}: prepare it with the same voxel_size and max_points",
-                p.scale, p.max_points, settings.scale, settings.max_points
+                "the prepared {role} was made at voxel size {} and max_points {}, this registration asks \
+                 for {} and {}: prepare both clouds with the same voxel_size and max_points",
+                p.voxel_size, p.max_points, settings.voxel_size, settings.max_points
             ))),
         }
     }
@@ -497,7 +539,7 @@ impl Registrar {
     ) -> Result<(Registration, Option<Trace>)> {
         let t_all = Instant::now();
         let cfg = &self.model.config;
-        let settings = self.settings(opts)?;
+        let settings = self.settings(opts, self.pair_voxel(opts, &reference, &source)?)?;
         let acceptance = settings.params.acceptance_radius;
         let mut timings = Timings::default();
         let (x, y) = join_timed(
@@ -599,6 +641,7 @@ impl Registrar {
             inlier_count,
             correspondences,
             num_superpoints,
+            voxel_size: settings.voxel_size,
             signals,
             confidence,
             verdict: confidence.map(Verdict::of),
@@ -610,7 +653,9 @@ impl Registrar {
 
 /// [`RegisterOptions`] in model units, checked.
 struct Settings {
-    /// Model units per input unit.
+    /// Input units.
+    voxel_size: f64,
+    /// Model units per input unit: `config.voxel_size / voxel_size`.
     scale: f64,
     /// Thinning cap (0: none).
     max_points: usize,
@@ -630,6 +675,7 @@ pub struct PreparedCloud {
     normals: OnceLock<Vec<Vector3<f64>>>,
     /// The [`Registrar::id`] that made it.
     model_id: u64,
+    voxel_size: f64,
     scale: f64,
     max_points: usize,
     timings: Timings,
@@ -646,6 +692,11 @@ impl PreparedCloud {
         &self.encoded
     }
 
+    /// The voxel size (input units) it was prepared at: the option, or its own estimate with `None`.
+    pub fn voxel_size(&self) -> f64 {
+        self.voxel_size
+    }
+
     /// Seconds per stage of the preparation (`refine`: the ICP normals; `total`: the whole call).
     pub fn timings(&self) -> &Timings {
         &self.timings
@@ -656,30 +707,35 @@ impl PreparedCloud {
     }
 }
 
-/// Either cloud of [`Registrar::register_prepared`]: raw points (`&[[f64; 3]]`, `&Vec<[f64; 3]>`) or a
+/// Either cloud of [`Registrar::register_prepared`]: raw points (any [`PointCloud`]) or a
 /// `&PreparedCloud`.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub enum CloudInput<'a> {
     /// Points in input units, prepared during the call.
-    Points(&'a [[f64; 3]]),
+    Points(Cow<'a, [Point]>),
     /// A cloud prepared beforehand.
     Prepared(&'a PreparedCloud),
 }
 
-impl<'a> From<&'a [[f64; 3]]> for CloudInput<'a> {
-    fn from(p: &'a [[f64; 3]]) -> Self {
-        CloudInput::Points(p)
-    }
-}
-
-impl<'a> From<&'a Vec<[f64; 3]>> for CloudInput<'a> {
-    fn from(p: &'a Vec<[f64; 3]>) -> Self {
-        CloudInput::Points(p)
+impl<'a, C: PointCloud + ?Sized> From<&'a C> for CloudInput<'a> {
+    fn from(p: &'a C) -> Self {
+        CloudInput::Points(p.points_f64())
     }
 }
 
 impl<'a> From<&'a PreparedCloud> for CloudInput<'a> {
     fn from(p: &'a PreparedCloud) -> Self {
         CloudInput::Prepared(p)
+    }
+}
+
+/// An explicit voxel size, checked.
+fn checked_voxel(v: f64) -> Result<f64> {
+    if v > 0.0 && v.is_finite() {
+        Ok(v)
+    } else {
+        Err(Error::InvalidOptions(format!(
+            "voxel_size must be positive and finite, got {v}"
+        )))
     }
 }

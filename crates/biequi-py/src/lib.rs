@@ -19,20 +19,12 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
-use biequi_core::{Cloud, CloudInput, Error as CoreError, PreparedCloud, RegisterOptions, Registrar};
+use biequi_core::{Cloud, CloudInput, Error as CoreError, PreparedCloud, RegisterOptions, Registrar, EMBEDDED_MODEL};
 use numpy::ndarray::Array2;
 use numpy::{IntoPyArray, PyArray1, PyArray2, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyFileNotFoundError, PyMemoryError, PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyType};
-
-#[cfg(biequi_embedded_weights)]
-const EMBEDDED: Option<(&str, &[u8])> = Some((
-    env!("BIEQUI_EMBEDDED_WEIGHTS_NAME"),
-    include_bytes!(env!("BIEQUI_EMBEDDED_WEIGHTS_PATH")),
-));
-#[cfg(not(biequi_embedded_weights))]
-const EMBEDDED: Option<(&str, &[u8])> = None;
 
 /// An exception class of `biequi.errors` (falls back to `ValueError` if that module is missing).
 fn raise(py: Python<'_>, class: &str, msg: String) -> PyErr {
@@ -150,7 +142,7 @@ enum Side<'py> {
 impl Side<'_> {
     fn cloud(&self) -> CloudInput<'_> {
         match self {
-            Side::Points(p) => CloudInput::Points(p.points()),
+            Side::Points(p) => CloudInput::from(p.points()),
             Side::Prepared(p) => CloudInput::Prepared(&p.get().inner),
         }
     }
@@ -175,6 +167,12 @@ impl PyPreparedCloud {
     #[getter]
     fn num_points(&self) -> usize {
         self.inner.frame().points.len()
+    }
+
+    /// The voxel size (input units) it was prepared at.
+    #[getter]
+    fn voxel_size(&self) -> f64 {
+        self.inner.voxel_size()
     }
 
     /// Seconds the preparation took.
@@ -278,10 +276,10 @@ impl PyRegistrar {
         let sinkhorn_iterations = count("sinkhorn_iterations", sinkhorn_iterations, 0)?;
         let (bytes, label): (Cow<'_, [u8]>, String) = match weights {
             None => {
-                let (name, b) = EMBEDDED.ok_or_else(|| {
+                let m = EMBEDDED_MODEL.ok_or_else(|| {
                     raise(py, "WeightsError", "this build of biequi has no embedded model (models/biequi-small.safetensors was absent when it was built): pass Registrar(weights=PATH)".into())
                 })?;
-                (Cow::Borrowed(b), format!("embedded {name}"))
+                (Cow::Borrowed(m.bytes), format!("embedded {}", m.name))
             }
             Some(w) => {
                 if let Ok(b) = w.cast::<PyBytes>() {
@@ -364,6 +362,7 @@ impl PyRegistrar {
         d.set_item("inlier_count", r.inlier_count)?;
         d.set_item("inlier_ratio", r.inlier_ratio)?;
         d.set_item("num_superpoints", (r.num_superpoints[0], r.num_superpoints[1]))?;
+        d.set_item("voxel_size", r.voxel_size)?;
         d.set_item("confidence", r.confidence)?;
         d.set_item("verdict", r.verdict.map(|v| v.as_str()))?;
         let signals = PyDict::new(py);
@@ -458,7 +457,7 @@ fn read_point_cloud<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, 
 /// The name of the embedded weight file, or None.
 #[pyfunction]
 fn embedded_weights() -> Option<&'static str> {
-    EMBEDDED.map(|(n, _)| n)
+    EMBEDDED_MODEL.map(|m| m.name)
 }
 
 #[pymodule]

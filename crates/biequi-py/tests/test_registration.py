@@ -133,7 +133,7 @@ def test_one_shot_register(tiny_path, golden):
 def test_registrar_properties(registrar, tiny_path):
     assert registrar.threads == 2
     assert registrar.config["d_model"] == 16
-    assert registrar.voxel_size == pytest.approx(0.025)
+    assert registrar.voxel_size is None
     assert "tiny.safetensors" in repr(registrar)
     r = biequi.Registrar(tiny_path.read_bytes(), voxel_size=0.05)
     assert r.voxel_size == 0.05
@@ -146,6 +146,7 @@ def test_voxel_size_scales_every_length(tiny_path, golden):
     big = biequi.Registrar(tiny_path, voxel_size=0.25).register(10 * x, 10 * y)
     np.testing.assert_allclose(big.transform[:3, :3], base.transform[:3, :3], atol=1e-6)
     np.testing.assert_allclose(big.transform[:3, 3], 10 * base.transform[:3, 3], atol=1e-5)
+    assert big.voxel_size == 0.25 and base.voxel_size == biequi.Registrar(tiny_path).config["voxel_size"]
 
 
 def test_prepared_clouds_register_like_arrays(registrar, tiny_path, golden):
@@ -153,6 +154,7 @@ def test_prepared_clouds_register_like_arrays(registrar, tiny_path, golden):
     plain = registrar.register(x, y)
     px, py = registrar.prepare(x), registrar.prepare(y, role="source")
     assert isinstance(px, biequi.PreparedCloud) and 0 < px.num_points <= len(x)
+    assert px.voxel_size == plain.voxel_size
     for a, b in [(px, y), (x, py), (px, py)]:
         r = registrar.register(a, b)
         np.testing.assert_array_equal(r.transform, plain.transform)

@@ -83,6 +83,8 @@ class RegistrationResult:
     """``inlier_count / K``."""
     num_superpoints: Tuple[int, int]
     """Superpoints of the reference and the source."""
+    voxel_size: float
+    """The voxel size the clouds were registered at, in your units: ``voxel_size=`` or its estimate."""
     timings: Dict[str, float] = field(default_factory=dict)
     """Seconds per stage (``backbone``, ``transformer``, ..., ``total``)."""
     confidence: Optional[float] = None
@@ -146,9 +148,9 @@ class Registrar:
 
     Args:
         weights: a ``.safetensors`` path, its bytes, or ``None`` for the model embedded in the wheel.
-        voxel_size: voxel size of your data in its units. ``None``: the model's own (0.025 m, for
-            3DMatch-like indoor scans). Every length parameter scales with it (object scans ~0.00125,
-            outdoor LiDAR ~0.3); the transform is returned in your units.
+        voxel_size: voxel size of your data in its units. ``None``: estimated per pair from the clouds'
+            extent (indoor scans in metres get the model's own, 0.025). Every length parameter scales
+            with it (object scans ~0.00125, outdoor LiDAR ~0.1); the transform is returned in your units.
         threads: worker threads (default: all cores). Results do not depend on it.
         max_points: thin each cloud to at most this many points, as the training data were (``0``: use
             every point; ``None``: ``TRAINING_POINT_LIMIT`` = 6000, the training cap of the embedded model).
@@ -254,6 +256,8 @@ class Registrar:
         """Run every stage that depends on ``points`` alone (thinning, pyramid, features, normals) once,
         for many :meth:`register` calls: a map registered against many scans, say. ``role``
         (``"reference"`` or ``"source"``) only names the cloud in errors. Only this registrar can use it.
+        With ``voxel_size=None`` the cloud is prepared at its own estimate (``PreparedCloud.voxel_size``),
+        which the pairs it joins then use.
 
         Raises:
             InputError: as :meth:`register` for a bad cloud.
@@ -270,10 +274,10 @@ class Registrar:
         return int(self._native.threads)
 
     @property
-    def voxel_size(self) -> float:
-        """The input voxel size in use."""
-        v = self._native.voxel_size
-        return float(self.config["voxel_size"] if v is None else v)
+    def voxel_size(self) -> Optional[float]:
+        """The input voxel size given; ``None``: auto, each registration estimates it
+        (:attr:`RegistrationResult.voxel_size` says which it used)."""
+        return self._native.voxel_size
 
     def __repr__(self) -> str:
         return f"biequi.Registrar(weights={self._native.weights!r}, voxel_size={self.voxel_size}, threads={self.threads})"
