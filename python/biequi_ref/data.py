@@ -9,8 +9,6 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-from .geometry import radius_subsample, visit_order
-
 PLY_TYPES = {"char": "i1", "uchar": "u1", "short": "i2", "ushort": "u2", "int": "i4", "uint": "u4",
              "float": "f4", "double": "f8", "int8": "i1", "uint8": "u1", "int16": "i2", "uint16": "u2",
              "int32": "i4", "uint32": "u4", "float32": "f4", "float64": "f8"}
@@ -98,6 +96,8 @@ def list_pairs(root, benchmarks=("3DMatch", "3DLoMatch")) -> List[Pair]:
 def cap_points(points: np.ndarray, spacing: float, limit: int) -> np.ndarray:
     """Equivariant thinning for training: radius-subsample at `spacing`, then, while more than `limit` points
     remain, subsample the kept points again at a 1.25× larger radius. Returns the kept points in input order."""
+    from .geometry import radius_subsample, visit_order  # needs torch; the rest of this module does not
+
     centred = points - points.mean(0)
     order = visit_order(centred)
     kept = radius_subsample(centred, order, spacing)
