@@ -4,7 +4,7 @@
     python -m biequi_ref.baseline_fpfh DIR [--benchmark 3DMatch] [--voxel 0.05] [--all-pairs]
     python -m biequi_ref.baseline_fpfh PAIRS.tsv [--voxel 0.0025 --rmse 0.01]
 
-Success is the official 3DMatch test (gt.info: eᵀΣe/Σ₀₀ < 0.2², e = [t; −q_xyz] of T_gt⁻¹·T_est; only pairs with
+Success is the official 3DMatch test (gt.info: eᵀΣe/Σ₀₀ < 0.2², e = [t; q_xyz] of T_gt⁻¹·T_est (`official_error`); only pairs with
 j − i > 1 unless --all-pairs); recall is averaged per scene, then over scenes. A pairs.tsv list (columns source,
 reference, T_ref_src_row_major; paths relative to it) is scored like `biequi eval PAIRS.tsv`: success when the RMSE
 of the source points under the estimate against the ground truth is below --rmse.
@@ -32,15 +32,18 @@ def read_gt_info(path):
 
 
 def official_error(t_est: np.ndarray, t_gt: np.ndarray, info: np.ndarray) -> float:
+    """eᵀΣe/Σ₀₀ with e = [t; q_xyz] of ΔT = T_gt⁻¹·T_est, q the unit quaternion of ΔR (Hamilton, w ≥ 0: the rotation
+    by θ about a is q_xyz = sin(θ/2)·a). This is the toolbox's Matlab `[t; -dcm2quat(R)(2:4)]` (its dcm2quat
+    describes the transposed rotation), the Python ports' `[t, mat2quat(R)[1:]]`, and `biequi eval`'s
+    `metrics::transform_error`; with Σ = Σ_p gᵀg, g = [I | −[p]×], it is the mean of |t + q × p|²."""
     delta = np.linalg.inv(t_gt) @ t_est
     r = delta[:3, :3]
-    # Quaternion of the rotation (w ≥ 0 convention as in the benchmark code).
     w = np.sqrt(max(0.0, 1.0 + np.trace(r))) / 2
     if w > 1e-8:
         q = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / (4 * w)
-    else:
+    else:  # w = 0, a half turn (a failed pair anyway): the axis' magnitudes from the diagonal
         q = np.sqrt(np.maximum(0.0, (1 + 2 * np.diag(r) - np.trace(r)) / 4))
-    e = np.concatenate([delta[:3, 3], -q])
+    e = np.concatenate([delta[:3, 3], q])
     return float(e @ info @ e / info[0, 0])
 
 

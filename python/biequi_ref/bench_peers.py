@@ -8,7 +8,7 @@ PAIRS is a dataset in the official 3DMatch layout (`fragments/`, `benchmarks/{3D
 gt.info`) or a pairs.tsv list (columns source, reference, T_ref_src_row_major). Each method registers every pair;
 the table gives per method and pair set the pairs, the registration recall and the median seconds per pair.
 
-Recall. Official layout: the official 3DMatch test, `eᵀΣe/Σ₀₀ < 0.2²` with Σ from gt.info and e = [t; −q_xyz] of
+Recall. Official layout: the official 3DMatch test, `eᵀΣe/Σ₀₀ < 0.2²` with Σ from gt.info and e = [t; q_xyz] of
 T_gt⁻¹·T_est (`baseline_fpfh.official_error`, the criterion of `biequi eval`), only pairs with j − i > 1, averaged
 per scene, then over scenes. pairs.tsv: RMSE of the source points under T_gt⁻¹·T_est below 0.2 m (as
 `biequi eval PAIRS.tsv`), one scene. A method that fails (an exception, a non-zero exit) fails the pair.
@@ -17,7 +17,9 @@ Time: the registration call only, from points in memory to the transform (no fil
 biequi's `timings.total` from `biequi register --json` (the release CLI, embedded model, every default, `--threads
 2`), KISS-Matcher's own stage timers summed (C++ voxelization to solver; the Python binding converts the arrays row
 by row before that, slow at 300k points: printed as its `python_call` stage, left out of its time), and the wall time
-of `baseline_fpfh.fpfh_ransac`. With `--repeat R` each method runs
+of `baseline_fpfh.fpfh_ransac`. Each method's stage line also gives `cpu`, the CPU seconds (all threads) of the call,
+which a busy machine inflates far less than wall time: biequi's is the whole CLI process (model load and file
+reading included), KISS-Matcher's includes the binding's conversion. With `--repeat R` each method runs
 R times per pair and the pair's time is the best of the R, stage by stage (a shared machine only slows a run down). Threads: `--threads 2` for biequi; OMP_NUM_THREADS=2
 for Open3D (OpenMP), set before it loads; KISS-Matcher (TBB) is pinned to 2 CPUs by affinity (on a 2-core machine
 all of them). Everything else on the machine still competes: quote the machine with the figures.
@@ -53,6 +55,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import time
@@ -124,12 +127,16 @@ class Biequi:
 
     def register(self, ref_path, src_path, ref, src):
         """(T_ref_src, seconds, per-stage timings)."""
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         out = subprocess.run([str(self.cli), "register", str(ref_path), str(src_path), "--json",
                               "--threads", str(self.threads)], capture_output=True, text=True)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
         if out.returncode != 0:
             raise RuntimeError(out.stderr.strip().splitlines()[-1] if out.stderr.strip() else f"exit {out.returncode}")
         j = json.loads(out.stdout)
-        return np.array(j["t_ref_src"], dtype=np.float64), j["timings"]["total"], j["timings"]
+        stages = dict(j["timings"], cli_load=j["load_seconds"], cli_read=j["read_seconds"],
+                      cpu=after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime)
+        return np.array(j["t_ref_src"], dtype=np.float64), j["timings"]["total"], stages
 
 
 class KissMatcher:
@@ -146,14 +153,16 @@ class KissMatcher:
         """The time is the sum of KISS-Matcher's own stage timers (C++); `python_call` adds the binding's
         conversion of the (N, 3) arrays to std::vector<Vector3f>, row by row, which is slow at 300k points."""
         matcher = self.km.KISSMatcher(self.km.KISSMatcherConfig(self.voxel))
-        t0 = time.perf_counter()
-        sol = matcher.estimate(src.astype(np.float32), ref.astype(np.float32))
-        wall = time.perf_counter() - t0
+        src32, ref32 = src.astype(np.float32), ref.astype(np.float32)
+        c0, t0 = time.process_time(), time.perf_counter()
+        sol = matcher.estimate(src32, ref32)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         stages = {"voxelize": matcher.get_processing_time(), "features": matcher.get_extraction_time(),
                   "matching": matcher.get_matching_time(), "solver": matcher.get_solver_time()}
         stages["total"] = sum(stages.values())
         stages["rejection (in matching)"] = matcher.get_rejection_time()
         stages["python_call"] = wall
+        stages["cpu"] = cpu
         t = np.eye(4)
         t[:3, :3], t[:3, 3] = np.asarray(sol.rotation), np.asarray(sol.translation).ravel()
         return t, stages["total"], stages
@@ -172,9 +181,10 @@ class Open3dRansac:
 
     def register(self, ref_path, src_path, ref, src):
         from .baseline_fpfh import fpfh_ransac
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         t = fpfh_ransac(src, ref, self.voxel)
-        return t, time.perf_counter() - t0, None
+        wall = time.perf_counter() - t0
+        return t, wall, {"total": wall, "cpu": time.process_time() - c0}
 
 
 # -------------------------------------------------------------------------------------------------- densify
@@ -293,7 +303,7 @@ def main(argv=None):
                            "src": src_path.name, "ref_points": len(ref), "src_points": len(src),
                            "success": success(t_est, t_gt, info, src), "seconds": min(times) if times else None,
                            "stages": {k: min(s[k] for s in stages) for k in stages[0]} if stages else None,
-                           "error": error}
+                           "error": error, "t_est": None if t_est is None else np.asarray(t_est).tolist()}
                     rows[name].append(row)
                     if log:
                         log.write(json.dumps(row) + "\n")

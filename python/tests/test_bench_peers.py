@@ -39,3 +39,24 @@ def test_missing_peer_is_reported_not_raised(tmp_path, capsys):
     bp.print_table([{"method": name, "set": "x", "pairs": 3, "missing": why, "recall": None, "median_s": None,
                      "points": None, "stages": None}], 2)
     assert "not installed" in capsys.readouterr().out
+
+
+def test_official_error_matches_the_info_matrix_definition():
+    """Σ = Σ_p gᵀg with g = [I | −[p]×] (how gt.info is built from the overlap points): eᵀΣe/Σ₀₀ is then the mean
+    of |t + q × p|² with q_xyz = sin(θ/2)·axis, the sign `biequi eval` and the Python ports use."""
+    from biequi_ref.baseline_fpfh import official_error
+    rng = np.random.default_rng(5)
+    pts = rng.normal(size=(500, 3)) + [0.5, -1.0, 2.0]
+    g = np.zeros((len(pts), 3, 6))
+    g[:, :, :3] = np.eye(3)
+    x, y, z = pts.T
+    g[:, 0, 4], g[:, 0, 5], g[:, 1, 3], g[:, 1, 5], g[:, 2, 3], g[:, 2, 4] = z, -y, -z, x, y, -x
+    info = np.einsum("nki,nkj->ij", g, g)
+    axis, angle, t = np.array([2.0, -1.0, 0.5]) / np.linalg.norm([2.0, -1.0, 0.5]), 0.1, np.array([0.03, 0.0, -0.02])
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    t_est = np.eye(4)
+    t_est[:3, :3] = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+    t_est[:3, 3] = t
+    q = np.sin(angle / 2) * axis
+    expect = np.mean(np.sum((t + np.cross(q, pts)) ** 2, axis=1))
+    assert abs(official_error(t_est, np.eye(4), info) - expect) < 1e-12 * max(1.0, expect)
