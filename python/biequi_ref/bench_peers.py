@@ -47,8 +47,8 @@ radius the median nearest-neighbour spacing; 0.5 mm normal noise; seed 0), with 
 records. Raw 3DMatch fragments (the fused TSDF vertices before the usual downsampling) have about 300k points; the
 shared data holds only the preprocessed ones, so this is "a pair generated at that density" with real geometry.
 
-Results on the shared 2-core development machine (2026-12-20; a training job on one core throughout):
-see the README's measured table and the per-stage lines this command prints.
+Results (2026-12-20, the shared 2-core machine under load) and what they mean for the timing targets:
+docs/PEERS.md.
 """
 from __future__ import annotations
 
