@@ -50,7 +50,9 @@ pub struct RegisterOptions {
     /// the size it was prepared at ([`PreparedCloud::voxel_size`]), and with `None` that size is the
     /// pair's. The value used is [`Registration::voxel_size`].
     pub voxel_size: Option<f64>,
-    /// Coarse top-K. Default: `config.num_correspondences` (256 for `small`).
+    /// Coarse top-K. Default: the weight file's `config.num_correspondences` (512 in the shipped
+    /// `biequi-small.safetensors`, chosen on real validation scans; 256 in [`ModelConfig::small`], which
+    /// trains with it).
     pub num_correspondences: Option<usize>,
     /// Sinkhorn iterations. Default: `config.sinkhorn_iterations` (100 for `small`).
     pub sinkhorn_iterations: Option<usize>,
