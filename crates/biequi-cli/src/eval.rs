@@ -744,6 +744,11 @@ fn signal_fields(s: Option<&biequi_core::Signals>) -> String {
         .join(",")
 }
 
+/// A threshold as the summary prints it: a number, or the rule that gives each pair's.
+fn shown(v: &serde_json::Value) -> String {
+    v.as_str().map_or_else(|| v.to_string(), str::to_string)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -830,9 +835,4 @@ mod tests {
         (0..6).for_each(|k| info[k][k] = 1000.0);
         assert!(metrics::transform_error(&gt, &back, &info) < 1e-20);
     }
-}
-
-/// A threshold as the summary prints it: a number, or the rule that gives each pair's.
-fn shown(v: &serde_json::Value) -> String {
-    v.as_str().map_or_else(|| v.to_string(), str::to_string)
 }
