@@ -470,22 +470,16 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
     let d = Thresholds::default();
     // The benchmark's thresholds scale with the voxel size each pair is registered at (auto or given).
     let at_voxel = |given: Option<f64>, at_model: f64, voxel: f64| given.unwrap_or(at_model * voxel / model_voxel);
-    let (rmse, radius) = match a.model.voxel_size.0 {
-        Some(v) => (
-            serde_json::json!(at_voxel(a.rmse_threshold, d.rmse, v)),
-            serde_json::json!(at_voxel(a.inlier_radius, d.inlier_radius, v)),
-        ),
-        None => (
-            a.rmse_threshold
-                .map_or(serde_json::json!(format!("{} × voxel / {model_voxel}", d.rmse)), |t| {
-                    t.into()
-                }),
-            a.inlier_radius.map_or(
-                serde_json::json!(format!("{} × voxel / {model_voxel}", d.inlier_radius)),
-                |t| t.into(),
-            ),
-        ),
+    // As the summary states them: a number, or the rule that gives each pair's.
+    let stated = |given: Option<f64>, at_model: f64| match (given, a.model.voxel_size.0) {
+        (Some(t), _) => serde_json::json!(t),
+        (None, Some(v)) => serde_json::json!(at_model * v / model_voxel),
+        (None, None) => serde_json::json!(format!("{at_model} × voxel / {model_voxel}")),
     };
+    let (rmse, radius) = (
+        stated(a.rmse_threshold, d.rmse),
+        stated(a.inlier_radius, d.inlier_radius),
+    );
     let opts = crate::register::options(&a.model);
     let poses = poses(a.poses);
     let f32_coordinates = a.round == "f32";

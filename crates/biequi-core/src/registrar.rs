@@ -14,7 +14,7 @@ use crate::geometry::{centroid, covariance_eigenvalues, thin, Point, Rigid};
 use crate::lgr::is_inlier;
 use crate::model::{join_timed, EncodedCloud, Model, RunParams, Timings, Trace};
 use crate::refine::{icp, point_normals, verify, DenseFeatures, Surface};
-use crate::voxel::{auto_voxel_size, robust_radius, voxel_for_radius};
+use crate::voxel::{pair_radius, robust_radius, voxel_for_radius};
 use crate::weights::ModelWeights;
 use crate::{ModelConfig, PointCloud};
 
@@ -403,10 +403,7 @@ impl Registrar {
     ) -> Result<PreparedCloud> {
         let points = points.points_f64();
         let voxel_size = match opts.voxel_size {
-            None => {
-                let model_voxel = self.model.config.voxel_size;
-                voxel_for_radius(robust_radius(&points), model_voxel).unwrap_or(model_voxel)
-            }
+            None => self.auto_voxel(robust_radius(&points)),
             Some(v) => checked_voxel(v)?,
         };
         let settings = self.settings(opts, voxel_size)?;
@@ -435,11 +432,11 @@ impl Registrar {
         }
     }
 
-    /// [`voxel::auto_voxel_size`](crate::voxel::auto_voxel_size) of a pair; the model's own voxel when
-    /// the clouds have no extent, which [`prepare`] rejects with its own error.
-    fn auto_voxel(&self, reference: &[Point], source: &[Point]) -> f64 {
+    /// [`voxel_for_radius`] of a cloud's or a pair's robust radius; the model's own voxel when the clouds
+    /// have no extent, which [`prepare`] rejects with its own error.
+    fn auto_voxel(&self, radius: f64) -> f64 {
         let model_voxel = self.model.config.voxel_size;
-        auto_voxel_size(reference, source, model_voxel).unwrap_or(model_voxel)
+        voxel_for_radius(radius, model_voxel).unwrap_or(model_voxel)
     }
 
     /// The voxel size (input units) of a registration: the option, else a prepared cloud's own, else the
@@ -448,7 +445,7 @@ impl Registrar {
         match (opts.voxel_size, reference, source) {
             (Some(v), ..) => checked_voxel(v),
             (None, CloudInput::Prepared(p), _) | (None, _, CloudInput::Prepared(p)) => Ok(p.voxel_size),
-            (None, CloudInput::Points(x), CloudInput::Points(y)) => Ok(self.auto_voxel(x, y)),
+            (None, CloudInput::Points(x), CloudInput::Points(y)) => Ok(self.auto_voxel(pair_radius(x, y))),
         }
     }
 

@@ -53,7 +53,12 @@ pub fn robust_radius(points: &[Point]) -> f64 {
 /// clouds have no extent (a single point, or non-finite coordinates): registration rejects those with
 /// its own error.
 pub fn auto_voxel_size(reference: &[Point], source: &[Point], model_voxel: f64) -> Option<f64> {
-    voxel_for_radius((robust_radius(reference) * robust_radius(source)).sqrt(), model_voxel)
+    voxel_for_radius(pair_radius(reference, source), model_voxel)
+}
+
+/// The pair's robust radius: the geometric mean of the two clouds' (symmetric in the inputs).
+pub fn pair_radius(reference: &[Point], source: &[Point]) -> f64 {
+    (robust_radius(reference) * robust_radius(source)).sqrt()
 }
 
 /// The voxel size (input units) for clouds of this robust radius (see the module docs); `None` unless the
