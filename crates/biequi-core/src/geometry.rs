@@ -569,36 +569,96 @@ impl<'a> KnnIndex<'a> {
     /// The nearest support of `q` as (d², index) if it lies closer than `radius`: exactly
     /// [`KnnIndex::query`]'s first neighbour when that one is within `radius`, None otherwise. The search
     /// stops at `radius`, so a query far from every support costs a few cells instead of a scan.
-    pub fn nearest_within(&self, q: &Point, radius: f64, buf: &mut Vec<(f64, usize)>) -> Option<(f64, usize)> {
+    pub fn nearest_within(&self, q: &Point, radius: f64) -> Option<(f64, usize)> {
+        let r2 = radius * radius;
         let Some(grid) = &self.grid else {
-            self.query(q, 1, buf);
-            return buf.first().copied().filter(|e| e.0 < radius * radius);
+            let mut best = None;
+            for (j, p) in self.support.iter().enumerate() {
+                offer(&mut best, dist2(q, p), j, r2);
+            }
+            return best;
         };
-        buf.clear();
         let c = grid.cell(q);
+        let mut best = None;
         let mut r = 0i64;
         loop {
-            let covered = grid.ring(q, c, r, buf);
-            // Every support not gathered yet is farther than `reach`, with a strictly larger tie key.
+            let covered = grid.nearest_in_ring(q, c, r, r2, &mut best);
+            // Every support not visited yet is farther than `reach`, with a strictly larger tie key.
             let reach = r as f64 * grid.h * (1.0 - 1e-7);
-            if covered || reach >= radius || buf.iter().any(|e| e.0 <= reach * reach) {
+            if covered || reach >= radius || best.is_some_and(|b: (f64, usize)| b.0 <= reach * reach) {
                 break;
             }
             r += 1;
         }
-        buf.iter()
-            .copied()
-            .filter(|e| e.0 < radius * radius)
-            .min_by(|a, b| tie_key(a.0).total_cmp(&tie_key(b.0)).then(a.1.cmp(&b.1)))
+        best
+    }
+}
+
+/// Keep `(d², j)` in `best` if it lies within `r2` and precedes the current best by (tie key, index).
+#[inline]
+fn offer(best: &mut Option<(f64, usize)>, d2: f64, j: usize, r2: f64) {
+    if d2 < r2 {
+        let better = match *best {
+            None => true,
+            Some((b, i)) => tie_key(d2).total_cmp(&tie_key(b)).then(j.cmp(&i)).is_lt(),
+        };
+        if better {
+            *best = Some((d2, j));
+        }
+    }
+}
+
+impl Grid {
+    /// [`KnnIndex::nearest_within`]'s visit of the cells at Chebyshev distance exactly `r` from cell `c`:
+    /// offers their supports to `best`, skipping each cell whose box lies beyond `r2` or whose nearest
+    /// possible point would have a larger tie key than the current best (so the result is the exhaustive
+    /// one). Returns whether the ring block `[c − r, c + r]` covers the whole grid.
+    fn nearest_in_ring(&self, q: &Point, c: [i64; 3], r: i64, r2: f64, best: &mut Option<(f64, usize)>) -> bool {
+        let d = self.dims;
+        // The box of a cell, widened by a sliver of h: a point rounded into a neighbouring cell stays inside.
+        let slack = self.h * 1e-6;
+        let gap = |k: usize, i: i64| {
+            let lo = self.origin[k] + i as f64 * self.h - slack;
+            let hi = lo + self.h + 2.0 * slack;
+            (lo - q[k]).max(q[k] - hi).max(0.0)
+        };
+        let (lo, hi) = (c.map(|x| x - r), c.map(|x| x + r));
+        for z in lo[2].max(0)..=hi[2].min(d[2] - 1) {
+            let gz = gap(2, z);
+            for y in lo[1].max(0)..=hi[1].min(d[1] - 1) {
+                let gy = gap(1, y);
+                let base = d[0] * (y + d[1] * z);
+                let mut visit = |x: i64| {
+                    let gx = gap(0, x);
+                    let lb2 = gx * gx + gy * gy + gz * gz;
+                    if lb2 >= r2 || best.is_some_and(|(b, _)| tie_key(lb2) > tie_key(b)) {
+                        return;
+                    }
+                    let (a, b) = (
+                        self.start[(base + x) as usize] as usize,
+                        self.start[(base + x + 1) as usize] as usize,
+                    );
+                    for (p, &j) in self.pts[a..b].iter().zip(&self.ids[a..b]) {
+                        offer(best, dist2(q, p), j as usize, r2);
+                    }
+                };
+                if r == 0 || (z - c[2]).abs() == r || (y - c[1]).abs() == r {
+                    (lo[0].max(0)..=hi[0].min(d[0] - 1)).for_each(&mut visit);
+                } else {
+                    [lo[0], hi[0]]
+                        .into_iter()
+                        .filter(|x| (0..d[0]).contains(x))
+                        .for_each(&mut visit);
+                }
+            }
+        }
+        (0..3).all(|k| c[k] - r <= 0 && c[k] + r >= d[k] - 1)
     }
 }
 
 /// [`KnnIndex::nearest_within`] for all queries (parallel; results do not depend on threads).
 pub fn nearest_within(index: &KnnIndex<'_>, queries: &[Point], radius: f64) -> Vec<Option<(f64, usize)>> {
-    queries
-        .par_iter()
-        .map_init(Vec::new, |buf, q| index.nearest_within(q, radius, buf))
-        .collect()
+    queries.par_iter().map(|q| index.nearest_within(q, radius)).collect()
 }
 
 fn sort_pairs(v: &mut [(f64, usize)]) {

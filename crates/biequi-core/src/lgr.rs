@@ -60,22 +60,34 @@ pub fn local_to_global(
         ranges[p] = (i, j);
         i = j;
     }
-    let count = |t: &Rigid| {
-        xs.iter()
-            .zip(&yy)
-            .filter(|(x, y)| is_inlier(t, x, y, acceptance_radius))
-            .count()
-    };
-    let refine = |mut t: Rigid| {
+    // `refinement_steps` re-estimations from the inliers, each with the inlier count of its result. A
+    // Kabsch fit over the inliers alone equals the fit over every correspondence with zero weight on the
+    // rest, bit for bit (the zero terms add nothing), and once the inliers repeat, every further step
+    // reproduces the same transform: stopping there returns what the full loop would.
+    let refine = |mut t: Rigid| -> (Rigid, usize) {
+        let mut mask = inlier_mask(&t, &xs, &yy, acceptance_radius);
+        let (mut xin, mut yin, mut win) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..cfg.refinement_steps {
-            let mask = inlier_mask(&t, &xs, &yy, acceptance_radius);
-            if mask.iter().filter(|&&m| m).count() < 3 {
+            xin.clear();
+            yin.clear();
+            win.clear();
+            for (i, _) in mask.iter().enumerate().filter(|(_, &m)| m) {
+                xin.push(xs[i]);
+                yin.push(yy[i]);
+                win.push(w[i]);
+            }
+            if xin.len() < 3 {
                 break;
             }
-            let wm: Vec<f64> = w.iter().zip(&mask).map(|(w, &m)| if m { *w } else { 0.0 }).collect();
-            t = kabsch(&yy, &xs, &wm);
+            t = kabsch(&yin, &xin, &win);
+            let next = inlier_mask(&t, &xs, &yy, acceptance_radius);
+            let settled = next == mask;
+            mask = next;
+            if settled {
+                break;
+            }
         }
-        t
+        (t, mask.iter().filter(|&&m| m).count())
     };
     // Each hypothesis is refined before it is scored, so hypotheses compete at their best: on the
     // validation splits a correct one wins more often than by raw counts (models/TRAINING-LOG.md,
@@ -85,13 +97,13 @@ pub fn local_to_global(
         .enumerate()
         .filter(|(_, &(a, b))| b - a >= cfg.min_patch_correspondences.max(1))
         .map(|(p, &(a, b))| {
-            let t = refine(kabsch(&yy[a..b], &xs[a..b], &w[a..b]));
-            (Some(p), count(&t), t)
+            let (t, count) = refine(kabsch(&yy[a..b], &xs[a..b], &w[a..b]));
+            (Some(p), count, t)
         })
         .collect();
     if ranked.is_empty() {
-        let t = refine(kabsch(&yy, &xs, &w));
-        ranked.push((None, count(&t), t));
+        let (t, count) = refine(kabsch(&yy, &xs, &w));
+        ranked.push((None, count, t));
     }
     // Stable: ties keep coarse-pair order.
     ranked.sort_by_key(|r| std::cmp::Reverse(r.1));

@@ -6,6 +6,7 @@
 //! pairs' own centroid all commute with rigid motions, so the stage stays equivariant.
 
 use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
+use rayon::prelude::*;
 
 use crate::geometry::{knn_with, nearest_within, KnnIndex, Point, Rigid};
 use crate::tensor::unit_rows;
@@ -229,14 +230,14 @@ pub fn verify(
     radius: f64,
     pair_radius: f64,
 ) -> Option<Verified> {
-    let refined: Vec<Rigid> = candidates
-        .iter()
-        .map(|c| icp(reference, source, c, radius, VERIFY_ICP_ITERATIONS))
-        .collect();
-    let agreements: Vec<f64> = refined
-        .iter()
-        .map(|t| features.agreement(source, t, pair_radius))
-        .collect();
+    // In parallel over the candidates; the results keep the candidates' order whatever the thread count.
+    let (refined, agreements): (Vec<Rigid>, Vec<f64>) = candidates
+        .par_iter()
+        .map(|c| {
+            let t = icp(reference, source, c, radius, VERIFY_ICP_ITERATIONS);
+            (t, features.agreement(source, &t, pair_radius))
+        })
+        .unzip();
     let best = agreements.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let winner = agreements
         .iter()
