@@ -3,18 +3,60 @@
 //!     cargo run --release -p biequi-core --example soak -- N [WEIGHTS] [--max-growth PERCENT]
 //!
 //! Registers 16 synthetic room pairs (different sizes and poses, made once up front) in turn with the
-//! shipped model (or WEIGHTS), each call on a pool of 2 threads. RSS is read from /proc/self/status after
+//! shipped model (or WEIGHTS), each call with `threads = 2` (the registrar's kept 2-thread pool). RSS is read from /proc/self/status after
 //! the model and the pairs are loaded ("start"), after the warm-up (the first tenth of the calls, at least
-//! 16, so that every pair and every allocator size class has been seen) and at the end. Exits 1 when the
-//! growth from warm-up to the end exceeds PERCENT (default 5).
+//! 16, so that every pair and every allocator size class has been seen) and at the end, with the bytes the
+//! process has allocated and not freed (a counting global allocator): a leak grows those, the allocator's
+//! own fragmentation and caching grow only RSS. Exits 1 when the RSS growth from warm-up to the end
+//! exceeds PERCENT (default 5).
 
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use biequi_core::nalgebra::{Rotation3, Vector3};
 use biequi_core::{synthetic, Point, RegisterOptions, Registrar, Rigid, SplitMix64};
 
+/// The system allocator, counting the bytes currently allocated: RSS can grow with the allocator's
+/// fragmentation and caching, a leak shows here as live bytes that do not return after each call.
+struct Counting;
+
+static LIVE: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let p = unsafe { System.alloc(layout) };
+        if !p.is_null() {
+            LIVE.fetch_add(layout.size(), Ordering::Relaxed);
+        }
+        p
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) };
+        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        let p = unsafe { System.realloc(ptr, layout, new_size) };
+        if !p.is_null() {
+            LIVE.fetch_add(new_size, Ordering::Relaxed);
+            LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
+        }
+        p
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: Counting = Counting;
+
+/// Bytes allocated and not yet freed, MB.
+fn live_mb() -> f64 {
+    LIVE.load(Ordering::Relaxed) as f64 / (1024.0 * 1024.0)
+}
+
 /// `VmRSS` and `VmHWM` (peak) of this process, MB.
-fn rss_mb() -> (f64, f64) {
+fn rss_mb() -> (f64, f64, f64) {
     let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
     let field = |key: &str| {
         status
@@ -24,7 +66,7 @@ fn rss_mb() -> (f64, f64) {
             .and_then(|kb| kb.parse::<f64>().ok())
             .map_or(f64::NAN, |kb| kb / 1024.0)
     };
-    (field("VmRSS:"), field("VmHWM:"))
+    (field("VmRSS:"), field("VmHWM:"), live_mb())
 }
 
 fn main() {
@@ -75,6 +117,13 @@ fn main() {
         if call + 1 == warm_up {
             after_warm_up = rss_mb();
         }
+        if (call + 1) % (n / 10).max(1) == 0 {
+            let (rss, peak, live) = rss_mb();
+            eprintln!(
+                "after {:>6} calls: RSS {rss:.1} MB, peak {peak:.1} MB, live heap {live:.2} MB",
+                call + 1
+            );
+        }
     }
     let end = rss_mb();
     let growth = 100.0 * (end.0 - after_warm_up.0) / after_warm_up.0;
@@ -82,13 +131,13 @@ fn main() {
         "soak: {n} registrations ({registered} registered, {failed} without correspondences) in {:.0} s",
         clock.elapsed().as_secs_f64()
     );
-    println!("{:<28} {:>9} {:>9}", "", "RSS MB", "peak MB");
-    for (label, (rss, peak)) in [
+    println!("{:<28} {:>9} {:>9} {:>13}", "", "RSS MB", "peak MB", "live heap MB");
+    for (label, (rss, peak, live)) in [
         ("start (model and pairs)".to_string(), start),
         (format!("after warm-up ({warm_up} calls)"), after_warm_up),
         (format!("end ({n} calls)"), end),
     ] {
-        println!("{label:<28} {rss:>9.1} {peak:>9.1}");
+        println!("{label:<28} {rss:>9.1} {peak:>9.1} {live:>13.2}");
     }
     println!("growth after warm-up: {growth:+.2} % (limit {max_growth} %)");
     if growth > max_growth {

@@ -3,7 +3,7 @@
 use std::borrow::Cow;
 use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::OnceLock;
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
 
 use crate::confidence::{measure, ConfidenceModel, Evidence, Signals, Verdict};
@@ -74,8 +74,9 @@ pub struct RegisterOptions {
     /// [`VERIFY_HYPOTHESES`]. `Some(0)` or `Some(1)`: the local-to-global winner.
     pub verify_hypotheses: Option<usize>,
     /// Worker threads. `None` (default): the current rayon pool (the global pool unless called inside
-    /// `ThreadPool::install`). `Some(n)`: a pool of n threads for this call. Results do not depend on the
-    /// thread count (bitwise identical; tested for 1 and 2 threads).
+    /// `ThreadPool::install`). `Some(n)`: the registrar's pool of n threads, built on first use and kept
+    /// (clones and concurrent calls share it). Results do not depend on the thread count (bitwise
+    /// identical; tested for 1 and 2 threads).
     pub threads: Option<usize>,
 }
 
@@ -203,6 +204,9 @@ pub struct Registrar {
     /// Distinguishes loaded models (clones share it), so a [`PreparedCloud`] is only used by its own model.
     id: u64,
     confidence: Option<ConfidenceModel>,
+    /// The pools of [`RegisterOptions::threads`], one per thread count, built on first use and kept (clones
+    /// share them): a pool per call would start and stop its threads every time.
+    pools: Arc<Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>>>,
 }
 
 /// The next [`Registrar::id`].
@@ -295,6 +299,7 @@ impl Registrar {
             model,
             id: NEXT_MODEL_ID.fetch_add(1, Ordering::Relaxed),
             confidence: w.confidence,
+            pools: Arc::default(),
         })
     }
 
@@ -419,15 +424,27 @@ impl Registrar {
         })
     }
 
+    /// The kept pool of `n` threads.
+    fn pool(&self, n: usize) -> Result<Arc<rayon::ThreadPool>> {
+        // A poisoned lock only means another call panicked while holding it; the list is still whole.
+        let mut pools = self.pools.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, p)) = pools.iter().find(|(k, _)| *k == n) {
+            return Ok(p.clone());
+        }
+        let p = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .map_err(|e| Error::InvalidOptions(format!("cannot build a {n}-thread pool: {e}")))?;
+        let p = Arc::new(p);
+        pools.push((n, p.clone()));
+        Ok(p)
+    }
+
     /// `f` in a pool of `opts.threads` threads (the current pool when `None`).
     fn in_pool<T: Send>(&self, opts: &RegisterOptions, f: impl FnOnce() -> Result<T> + Send) -> Result<T> {
         match opts.threads {
             Some(0) => Err(Error::InvalidOptions("threads must be ≥ 1".into())),
-            Some(n) => rayon::ThreadPoolBuilder::new()
-                .num_threads(n)
-                .build()
-                .map_err(|e| Error::InvalidOptions(format!("cannot build a {n}-thread pool: {e}")))?
-                .install(f),
+            Some(n) => self.pool(n)?.install(f),
             None => f(),
         }
     }
