@@ -3,12 +3,12 @@
 //!     cargo run --release -p biequi-core --example soak -- N [WEIGHTS] [--max-growth PERCENT]
 //!
 //! Registers 16 synthetic room pairs (different sizes and poses, made once up front) in turn with the
-//! shipped model (or WEIGHTS), each call with `threads = 2` (the registrar's kept 2-thread pool). RSS is read from /proc/self/status after
-//! the model and the pairs are loaded ("start"), after the warm-up (the first tenth of the calls, at least
-//! 16, so that every pair and every allocator size class has been seen) and at the end, with the bytes the
-//! process has allocated and not freed (a counting global allocator): a leak grows those, the allocator's
-//! own fragmentation and caching grow only RSS. Exits 1 when the RSS growth from warm-up to the end
-//! exceeds PERCENT (default 5).
+//! shipped model (or WEIGHTS), each call with `threads = 2` (the registrar's kept 2-thread pool). RSS is
+//! read from /proc/self/status after the model and the pairs are loaded ("start"), after the warm-up (the
+//! first tenth of the calls, at least 16, so that every pair and every allocator size class has been seen)
+//! and at the end, with the bytes the process has allocated and not freed (a counting global allocator): a
+//! leak grows those, the allocator's own fragmentation and caching grow only RSS. Exits 1 when the RSS
+//! growth from warm-up to the end exceeds PERCENT (default 5).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
