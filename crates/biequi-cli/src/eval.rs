@@ -29,6 +29,7 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context as _;
+use biequi_core::Cloud;
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -527,18 +528,40 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                 }
             }
             let (x, y) = (&cache[&pair.ref_path], &cache[&pair.src_path]);
+            let context = |pose: usize| format!("{scene}: pair {} {}, pose {pose}", pair.reference, pair.source);
+            // Each pose moves one cloud: the other is prepared once per pair (bitwise the same result).
+            let identity = metrics::rotation([0.0, 0.0, 1.0], 0.0);
+            let unmoved = |c: &[[f64; 3]], role| {
+                let p: Vec<[f64; 3]> = c.iter().map(|p| posed(&identity, p)).collect();
+                reg.prepare_with(&p, role, &opts).with_context(|| context(0))
+            };
+            let (px, py) = (unmoved(x, Cloud::Reference)?, unmoved(y, Cloud::Source)?);
             let mut row = Vec::with_capacity(poses.len());
             let mut canonical: Option<T4> = None;
             for pose in &poses {
                 pb.set_message(format!("{scene} {}-{} pose {}", pair.reference, pair.source, pose.id));
-                let (rx, ry) = match pose.rotated {
-                    "source" => (metrics::rotation([0.0, 0.0, 1.0], 0.0), pose.r),
-                    "reference" => (pose.r, metrics::rotation([0.0, 0.0, 1.0], 0.0)),
-                    _ => (pose.r, pose.r),
+                let moved = |c: &[[f64; 3]]| -> Vec<[f64; 3]> { c.iter().map(|p| posed(&pose.r, p)).collect() };
+                let (rx, ry, registered, prepared_seconds) = match pose.rotated {
+                    "source" => (
+                        identity,
+                        pose.r,
+                        reg.register_prepared(&px, &moved(y), &opts),
+                        px.timings().total,
+                    ),
+                    "reference" => (
+                        pose.r,
+                        identity,
+                        reg.register_prepared(&moved(x), &py, &opts),
+                        py.timings().total,
+                    ),
+                    _ => (
+                        identity,
+                        identity,
+                        reg.register_prepared(&px, &py, &opts),
+                        px.timings().total + py.timings().total,
+                    ),
                 };
-                let xs: Vec<[f64; 3]> = x.iter().map(|p| posed(&rx, p)).collect();
-                let ys: Vec<[f64; 3]> = y.iter().map(|p| posed(&ry, p)).collect();
-                let o = match reg.register_with(&xs, &ys, &opts) {
+                let o = match registered {
                     Ok(r) => {
                         let rmse = at_voxel(a.rmse_threshold, d.rmse, r.voxel_size);
                         let radius = at_voxel(a.inlier_radius, d.inlier_radius, r.voxel_size);
@@ -565,7 +588,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                             inlier_ratio: ir,
                             num_correspondences: r.correspondences.len(),
                             true_correspondences,
-                            seconds: r.timings.total,
+                            seconds: r.timings.total + prepared_seconds,
                             status: "ok".into(),
                             signals: Some(r.signals),
                             confidence: r.confidence,
@@ -587,11 +610,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         confidence: reg.confidence_model().map(|_| 0.0),
                         deviation: None,
                     },
-                    Err(e) => {
-                        return Err(e).with_context(|| {
-                            format!("{scene}: pair {} {}, pose {}", pair.reference, pair.source, pose.id)
-                        })
-                    }
+                    Err(e) => return Err(e).with_context(|| context(pose.id)),
                 };
                 if let Some(w) = csv.as_mut() {
                     writeln!(
