@@ -31,14 +31,14 @@ def check_cloud(points: np.ndarray, what: str) -> np.ndarray:
     return points
 
 
-TIE_BITS = 20
-TIE_OFFSET = 0x5A3C7
+TIE_BITS = 44
+TIE_OFFSET = 0x5A3C75A3C75
 
 
 def tie_key(d2) -> np.ndarray:
     """The comparison key of squared distances (docs/MODEL.md §0): the float64 bit pattern plus a fixed odd
-    offset, rounded down to a multiple of 2^20 (32 significant bits). Monotone; merges values that differ by
-    float64 rounding, so exact ties on lattice-like scans stay ties in every pose."""
+    offset, rounded down to a multiple of 2^44 (8 significant bits). Monotone; merges values that differ by
+    float32 rounding of a posed scan (~1e-5 relative), so ties on lattice-like scans stay ties in every pose."""
     d2 = np.ascontiguousarray(d2, dtype=np.float64)
     bits = d2.view(np.uint64)
     mask = np.uint64(~((1 << TIE_BITS) - 1) & 0xFFFFFFFFFFFFFFFF)
@@ -74,13 +74,19 @@ def radius_subsample(points: np.ndarray, candidates: np.ndarray, radius: float) 
 def knn(queries: torch.Tensor, supports: torch.Tensor, k: int) -> torch.Tensor:
     """(Q, min(k, S)) indices of the nearest supports by (tie key of the squared distance, support index).
 
-    The k-d tree is exact; candidates beyond the k-th cover key ties at the boundary (up to 8 of them)."""
+    The k-d tree is exact; candidates beyond the k-th cover key ties at the boundary, as many as it takes: the
+    query widens until the farthest candidate's key exceeds the k-th's in every row."""
     q, s = queries.numpy(), supports.numpy()
     k = min(k, len(s))
+    tree = cKDTree(s)
     extra = min(k + 8, len(s))            # room for supports whose key ties with the k-th
-    _, idx = cKDTree(s).query(q, k=extra)
-    idx = np.asarray(idx, dtype=np.int64).reshape(len(q), extra)
-    d = tie_key(((s[idx] - q[:, None, :]) ** 2).sum(-1))
+    while True:
+        _, idx = tree.query(q, k=extra)
+        idx = np.asarray(idx, dtype=np.int64).reshape(len(q), extra)
+        d = tie_key(((s[idx] - q[:, None, :]) ** 2).sum(-1))
+        if extra == len(s) or k == 0 or np.all(d[:, -1] > d[:, k - 1]):
+            break
+        extra = min(2 * extra, len(s))
     order = np.lexsort((idx, d), axis=1)[:, :k]
     return torch.from_numpy(np.take_along_axis(idx, order, 1))
 

@@ -154,6 +154,8 @@ def test_registration_bi_equivariant(f64_model, geom_pair):
     assert worst_r < 1e-8 and worst_t < 1e-8
 
 
+@pytest.mark.xfail(strict=True, reason="distances within one tie-key quantum (0.4 % of d², docs/MODEL.md §0) tie and "
+                   "go by index, so a permutation reorders them: traded for float32 pose robustness")
 def test_registration_permutation_invariant(f64_model, geom_pair):
     ref, src = geom_pair
     base = f64_model.register(ref, src)

@@ -16,31 +16,38 @@ pub fn dist2(a: &Point, b: &Point) -> f64 {
     dx * dx + dy * dy + dz * dz
 }
 
-/// Number of low mantissa bits dropped by [`tie_key`] (52 − 20 = 32 significant bits kept).
-pub const TIE_BITS: u32 = 20;
+/// Number of low mantissa bits dropped by [`tie_key`] (52 − 44 = 8 significant bits kept).
+pub const TIE_BITS: u32 = 44;
 
-/// The comparison key of a squared distance: `d²` rounded to 32 significant bits (relative quantum
-/// 2⁻³² ≈ 2.3e-10, boundaries at a fixed odd offset of the bit pattern), monotone non-decreasing. Every geometric decision (visit order, radius test, k-NN and
-/// patch order) compares these keys and breaks equal keys by index.
+/// The comparison key of a squared distance: `d²` rounded to 8 significant bits (relative quantum
+/// 2⁻⁸ ≈ 0.4 % of d², 0.2 % of the distance; boundaries at a fixed odd offset of the bit pattern), monotone
+/// non-decreasing. Every geometric decision (visit order, radius test, k-NN and patch order) compares these
+/// keys and breaks equal keys by index.
 ///
 /// Why: on lattice-like data (voxel-grid-downsampled scans such as the 3DMatch fragments) many distances
-/// tie *exactly* in one pose, and after a rotation the same distances differ by float64 rounding
-/// (~1e-16 relative), so an exact comparison breaks the tie by index in one pose and by rounding in the
-/// other, and equivariance is lost. With keys, both poses see the same tie (unless rounding straddles a
-/// quantum boundary, probability ~1e-6 per tie). Distinct distances closer than 2.3e-10 relative are
-/// treated as ties, which float64 geometry cannot resolve pose-independently anyway.
+/// tie *exactly* in one pose and differ after a rotation, so an exact comparison breaks the tie by index in
+/// one pose and by rounding in the other, and equivariance is lost. With keys, both poses see the same tie
+/// unless rounding straddles a quantum boundary. The quantum is this coarse because scans arrive as float32:
+/// rounding a rotated cloud to float32 moves its squared distances by up to ~1e-5 relative, and with 32
+/// significant bits (the former quantum) 10 % of the k-NN rows of a real 3DMatch pair changed with the pose
+/// (`examples/pose_flips.rs`); with 8, almost none do. Distances within 0.2 % of each other are treated as
+/// ties, far below any scanner's precision.
 #[inline]
 pub fn tie_key(d2: f64) -> f64 {
     if !(d2.is_finite() && d2 > 0.0) {
         return d2;
     }
-    // Round the bit pattern to a multiple of 2^TIE_BITS with the boundary at an arbitrary offset, not at
-    // the midpoint: squared distances of float32-derived coordinates are "round" binary numbers and would
-    // sit exactly on a midpoint boundary, where rounding noise flips the key.
-    const OFFSET: u64 = 0x5A3C7;
+    // Round the bit pattern to a multiple of 2^TIE_BITS with the boundary at an arbitrary odd offset, not
+    // at the midpoint: squared distances of float32-derived coordinates are "round" binary numbers and
+    // would sit exactly on a midpoint boundary, where rounding noise flips the key.
+    const OFFSET: u64 = 0x5A3_C75A_3C75;
     let mask = !((1u64 << TIE_BITS) - 1);
     f64::from_bits((d2.to_bits() + OFFSET) & mask)
 }
+
+/// A distance at most this fraction of another has a strictly smaller [`tie_key`]: the squares differ by
+/// 2⁻⁶ relative, more than the key's quantum (at most 2⁻⁸ of the value).
+const KEY_SEPARATED: f64 = 1.0 - 1.0 / 128.0;
 
 /// Arithmetic mean of a non-empty cloud (sequential f64 sum).
 pub fn centroid(p: &[Point]) -> Point {
@@ -337,7 +344,7 @@ impl Knn {
 /// Supports are bucketed into cubic cells of side `h` (dense cell array, points stored in cell order).
 /// A query gathers the cells of growing Chebyshev rings `R = 0, 1, …` around its own cell; every support
 /// not yet gathered lies at distance ≥ R·h. Once at least k gathered candidates have `d² ≤ (R·h·(1 −
-/// 1e-7))²` (a tie key strictly below that of any ungathered point), the k smallest candidates by
+/// 2⁻⁷))²` (a tie key strictly below that of any ungathered point), the k smallest candidates by
 /// ([`tie_key`], index) are exactly the contract's set. `h` only affects speed, never the result.
 pub struct KnnIndex<'a> {
     support: &'a [Point],
@@ -540,7 +547,7 @@ impl<'a> KnnIndex<'a> {
                 break;
             }
             if r > 0 {
-                let bound = (r as f64 * grid.h * (1.0 - 1e-7)).powi(2);
+                let bound = (r as f64 * grid.h * KEY_SEPARATED).powi(2);
                 if out.iter().filter(|e| e.0 <= bound).count() >= k {
                     keep = Some(tie_key(bound));
                     break;
@@ -580,7 +587,7 @@ impl<'a> KnnIndex<'a> {
         loop {
             let covered = grid.ring(q, c, r, buf);
             // Every support not gathered yet is farther than `reach`, with a strictly larger tie key.
-            let reach = r as f64 * grid.h * (1.0 - 1e-7);
+            let reach = r as f64 * grid.h * KEY_SEPARATED;
             if covered || reach >= radius || buf.iter().any(|e| e.0 <= reach * reach) {
                 break;
             }
@@ -966,7 +973,20 @@ mod tie_tests {
             assert_eq!(tie_key(a), tie_key(b));
             assert_eq!(tie_key(a), tie_key(c));
         }
-        assert!(tie_key(1.0) < tie_key(1.0 + 1e-9));
+        assert!(tie_key(1.0) < tie_key(1.0 + 1e-2));
+        // a 1.34 cm lattice distance of a float32 scan, and the same after rotating it and rounding to float32
+        let (p, q) = ([-1.5f32, 0.932, 1.2], [-1.494f32, 0.944, 1.2]);
+        let a = dist2(&p.map(f64::from), &q.map(f64::from));
+        for angle in [0.3f64, 0.7, 1.1, 2.0] {
+            let (s, c) = angle.sin_cos();
+            let rot = |v: [f32; 3]| {
+                let v = v.map(f64::from);
+                [c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]].map(|x| x as f32 as f64)
+            };
+            let b = dist2(&rot(p), &rot(q));
+            assert!(a != b && (b / a - 1.0).abs() < 1e-5);
+            assert_eq!(tie_key(a), tie_key(b), "angle {angle}");
+        }
         let mut r = crate::weights::SplitMix64::new(1);
         let mut v: Vec<f64> = (0..10_000).map(|_| r.uniform()).collect();
         v.sort_by(f64::total_cmp);

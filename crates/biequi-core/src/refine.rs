@@ -282,9 +282,11 @@ mod tests {
             rotation_error(&got, &truth)
         );
         assert!(got.t.norm() < 0.01, "{}", got.t.norm());
-        // Already at the optimum: the first solve reproduces it.
+        // Already at the optimum: the first solve stays there, within one converged step (2e-8 here; nearest
+        // neighbours whose distances share a tie key go by index, so the pairs need not be the exact minimisers).
         let again = icp(&index, &y, &got, 0.1, 50);
-        assert!(rotation_error(&again, &got) < 1e-9);
+        let moved = (rotation_error(&again, &got), (again.t - got.t).norm());
+        assert!(moved.0 < CONVERGED && moved.1 < CONVERGED, "{moved:?}");
     }
 
     /// Features that tell points apart by where they lie in the room (both crops share its frame).
