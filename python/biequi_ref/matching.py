@@ -77,10 +77,19 @@ def local_to_global(ref_pts: torch.Tensor, src_pts: torch.Tensor, weights: torch
     def inliers(t):
         return torch.linalg.vector_norm(geometry.apply(t, src_pts) - ref_pts, dim=1) < radius
 
+    def collinear(mask):
+        # second principal standard deviation of either side's inliers below v/2 (the rule of §2): Kabsch over
+        # them would leave the rotation about their line to rounding
+        for p in (ref_pts[mask], src_pts[mask]):
+            p = p - p.mean(0)
+            if float(torch.linalg.eigvalsh(p.T @ p / len(p))[1].clamp(min=0.0).sqrt()) < 0.5 * config.voxel_size:
+                return True
+        return False
+
     def refine(t):
         for _ in range(config.refinement_steps):
             mask = inliers(t)
-            if int(mask.sum()) < 3:
+            if int(mask.sum()) < 3 or collinear(mask):
                 break
             t = geometry.kabsch(src_pts, ref_pts, weights * mask.double())
         return t

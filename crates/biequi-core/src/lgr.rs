@@ -2,7 +2,7 @@
 
 use crate::config::ModelConfig;
 use crate::error::{Error, Result};
-use crate::geometry::{dist2, kabsch, Point, Rigid};
+use crate::geometry::{covariance_eigenvalues, dist2, kabsch, Point, Rigid};
 use crate::matching::FineMatch;
 use rayon::prelude::*;
 
@@ -31,6 +31,16 @@ pub fn is_inlier(t: &Rigid, x: &Point, y: &Point, radius: f64) -> bool {
 
 fn inlier_mask(t: &Rigid, xs: &[Point], ys: &[Point], radius: f64) -> Vec<bool> {
     xs.iter().zip(ys).map(|(x, y)| is_inlier(t, x, y, radius)).collect()
+}
+
+/// Whether the masked correspondences are collinear at the model's resolution on either side (second
+/// principal standard deviation below `voxel / 2`, the rule of §2): Kabsch over them leaves the rotation about
+/// their line to rounding, so refinement stops there (§9).
+fn collinear(xs: &[Point], ys: &[Point], mask: &[bool], voxel: f64) -> bool {
+    [xs, ys].iter().any(|p| {
+        let kept: Vec<Point> = p.iter().zip(mask).filter(|(_, &m)| m).map(|(q, _)| *q).collect();
+        covariance_eigenvalues(&kept)[1].max(0.0).sqrt() < 0.5 * voxel
+    })
 }
 
 /// Run §9 on pooled correspondences. `xr`, `ys`: dense positions of both clouds (model frame).
@@ -69,7 +79,7 @@ pub fn local_to_global(
     let refine = |mut t: Rigid| {
         for _ in 0..cfg.refinement_steps {
             let mask = inlier_mask(&t, &xs, &yy, acceptance_radius);
-            if mask.iter().filter(|&&m| m).count() < 3 {
+            if mask.iter().filter(|&&m| m).count() < 3 || collinear(&xs, &yy, &mask, cfg.voxel_size) {
                 break;
             }
             let wm: Vec<f64> = w.iter().zip(&mask).map(|(w, &m)| if m { *w } else { 0.0 }).collect();
