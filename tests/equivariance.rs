@@ -228,9 +228,9 @@ fn equivariance_real_3dmatch_pairs() {
     }
     let reg = random_registrar_with_confidence(&ModelConfig::tiny(), 3);
     // As on the tiny generated pair, this random model's hypotheses on the first pair are ill-conditioned (its
-    // LGR winner has no inlier; an exact rotation moves it by 5e-9 rad): the short ICPs of verification amplify
-    // that into another winner under source rotation 2, so the winner is refined unverified, and a rival's
-    // inlier count (the LGR runner-up signal) can move with the pose, so signals are held to most poses.
+    // LGR winner has no inlier; the float32 network moves it by ~5e-9 rad between poses): the 16 short ICPs of
+    // verification amplify that into another verification runner-up (reference rotation 2) or another winner
+    // (reference rotation 24 when ICP pairs by 32-bit keys), so the LGR winner is refined unverified.
     let opts = RegisterOptions::default().with_verify_hypotheses(1);
     // Full protocol on the first pair; BIEQUI_FULL_EQUIVARIANCE=1 runs it on every pair.
     let all = std::env::var("BIEQUI_FULL_EQUIVARIANCE").is_ok();
@@ -238,6 +238,6 @@ fn equivariance_real_3dmatch_pairs() {
         if i > 0 && !all {
             break;
         }
-        protocol(&reg, &opts, x, y, 50, &format!("tiny/{name}"), Strict::MostPoses);
+        protocol(&reg, &opts, x, y, 50, &format!("tiny/{name}"), Strict::Identical);
     }
 }
