@@ -2,7 +2,7 @@
 
 use crate::config::ModelConfig;
 use crate::error::{Error, Result};
-use crate::geometry::{dist2, kabsch, Point, Rigid};
+use crate::geometry::{covariance_eigenvalues, dist2, kabsch, Point, Rigid};
 use crate::matching::FineMatch;
 use rayon::prelude::*;
 
@@ -31,6 +31,15 @@ pub fn is_inlier(t: &Rigid, x: &Point, y: &Point, radius: f64) -> bool {
 
 fn inlier_mask(t: &Rigid, xs: &[Point], ys: &[Point], radius: f64) -> Vec<bool> {
     xs.iter().zip(ys).map(|(x, y)| is_inlier(t, x, y, radius)).collect()
+}
+
+/// Whether the inlier correspondences `xs ↔ ys` are collinear at the model's resolution on either side
+/// (second principal standard deviation below `voxel / 2`, the rule of §2): Kabsch over them leaves the
+/// rotation about their line to rounding, so refinement stops there (§9).
+fn collinear(xs: &[Point], ys: &[Point], voxel: f64) -> bool {
+    [xs, ys]
+        .iter()
+        .any(|p| covariance_eigenvalues(p)[1].max(0.0).sqrt() < 0.5 * voxel)
 }
 
 /// Run §9 on pooled correspondences. `xr`, `ys`: dense positions of both clouds (model frame).
@@ -76,7 +85,7 @@ pub fn local_to_global(
                 yin.push(yy[i]);
                 win.push(w[i]);
             }
-            if xin.len() < 3 {
+            if xin.len() < 3 || collinear(&xin, &yin, cfg.voxel_size) {
                 break;
             }
             t = kabsch(&yin, &xin, &win);
