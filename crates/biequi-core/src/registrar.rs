@@ -206,8 +206,11 @@ pub struct Registrar {
     confidence: Option<ConfidenceModel>,
     /// The pools of [`RegisterOptions::threads`], one per thread count, built on first use and kept (clones
     /// share them): a pool per call would start and stop its threads every time.
-    pools: Arc<Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>>>,
+    pools: Arc<Pools>,
 }
+
+/// [`Registrar`]'s kept thread pools: (thread count, pool).
+type Pools = Mutex<Vec<(usize, Arc<rayon::ThreadPool>)>>;
 
 /// The next [`Registrar::id`].
 static NEXT_MODEL_ID: AtomicU64 = AtomicU64::new(0);
