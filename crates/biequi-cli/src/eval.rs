@@ -529,8 +529,17 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             }
             let (x, y) = (&cache[&pair.ref_path], &cache[&pair.src_path]);
             let context = |pose: usize| format!("{scene}: pair {} {}, pose {pose}", pair.reference, pair.source);
-            // Each pose moves one cloud: the other is prepared once per pair (bitwise the same result).
+            // Each pose moves one cloud: the other is prepared once per pair (bitwise the same result). Both at
+            // the pair's voxel size, as a plain registration of the pair would choose it: a cloud prepared
+            // with an automatic size would bring its own estimate instead.
             let identity = metrics::rotation([0.0, 0.0, 1.0], 0.0);
+            let opts = match opts.voxel_size {
+                None => match biequi_core::voxel::auto_voxel_size(x, y, model_voxel) {
+                    Some(v) => opts.clone().with_voxel_size(v),
+                    None => opts.clone(),
+                },
+                Some(_) => opts.clone(),
+            };
             let unmoved = |c: &[[f64; 3]], role| {
                 let p: Vec<[f64; 3]> = c.iter().map(|p| posed(&identity, p)).collect();
                 reg.prepare_with(&p, role, &opts).with_context(|| context(0))

@@ -474,6 +474,45 @@ fn eval_pair_list() {
     );
 }
 
+/// A pair far from the model's scale, whose clouds alone would get different automatic voxel sizes: eval
+/// prepares both at the pair's one (as a plain registration chooses it), not each at its own.
+#[test]
+fn eval_pair_list_at_an_automatic_voxel_size() {
+    let d = tempfile::tempdir().unwrap();
+    let (x, y, mut t) = golden();
+    let scale = |c: &[[f64; 3]]| c.iter().map(|p| p.map(|v| v * 0.01)).collect::<Vec<_>>();
+    let (x, y) = (scale(&x), scale(&y));
+    let model_voxel = biequi_core::ModelConfig::tiny().voxel_size;
+    let own = |c: &[[f64; 3]]| {
+        biequi_core::voxel::voxel_for_radius(biequi_core::voxel::robust_radius(c), model_voxel).unwrap()
+    };
+    assert_ne!(
+        own(&x),
+        own(&y),
+        "the clouds alone must disagree for this test to mean anything"
+    );
+    for row in t.iter_mut().take(3) {
+        row[3] *= 0.01;
+    }
+    biequi_io::write_ply(&d.path().join("ref.ply"), &x, None).unwrap();
+    biequi_io::write_ply(&d.path().join("src.ply"), &y, None).unwrap();
+    let m: Vec<String> = t.iter().flatten().map(|v| format!("{v:.17e}")).collect();
+    let list = d.path().join("pairs.tsv");
+    std::fs::write(
+        &list,
+        format!(
+            "source\treference\tT_ref_src_row_major\nsrc.ply\tref.ply\t{}\n",
+            m.join(" ")
+        ),
+    )
+    .unwrap();
+    let w = tiny();
+    let o = model_alone(&["eval", s(&list), "--weights", s(&w), "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(j["overall"]["pairs"], 1);
+}
+
 #[test]
 fn eval_input_errors() {
     let d = tempfile::tempdir().unwrap();
