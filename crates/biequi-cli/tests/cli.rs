@@ -494,8 +494,8 @@ fn eval_pair_list_at_an_automatic_voxel_size() {
     for row in t.iter_mut().take(3) {
         row[3] *= 0.01;
     }
-    biequi_io::write_ply(&d.path().join("ref.ply"), &x, None).unwrap();
-    biequi_io::write_ply(&d.path().join("src.ply"), &y, None).unwrap();
+    biequi_io::write_ply(d.path().join("ref.ply"), &x, None).unwrap();
+    biequi_io::write_ply(d.path().join("src.ply"), &y, None).unwrap();
     let m: Vec<String> = t.iter().flatten().map(|v| format!("{v:.17e}")).collect();
     let list = d.path().join("pairs.tsv");
     std::fs::write(
