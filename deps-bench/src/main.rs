@@ -12,6 +12,7 @@
 
 mod alloc;
 mod knn;
+mod ply_rs;
 mod readers;
 
 #[global_allocator]

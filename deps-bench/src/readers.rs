@@ -1,95 +1,9 @@
 //! The file readers: ours (`biequi_io`) against ply-rs-bw, npyz and pcd-rs, same output (`Vec<[f64; 3]>`).
 
-use std::io::{BufReader, Cursor};
 use std::path::{Path, PathBuf};
 
-use ply_rs_bw::parser::{Parser, Reader};
-use ply_rs_bw::ply::{DefaultElement, Property, PropertyAccess, PropertyAccessResult};
-
+use crate::ply_rs::{ply_rs_default, ply_rs_typed};
 use crate::{alloc, best_ms, data_dir, same_bits};
-
-/// A vertex as ply-rs-bw's typed path fills it: x, y, z of any scalar type, every other property ignored.
-struct Vertex([f64; 3]);
-
-impl Vertex {
-    fn set(&mut self, name: &str, v: f64) -> PropertyAccessResult {
-        let k = match name {
-            "x" => 0,
-            "y" => 1,
-            "z" => 2,
-            _ => return PropertyAccessResult::Ignored,
-        };
-        self.0[k] = v;
-        PropertyAccessResult::Set
-    }
-}
-
-impl PropertyAccess for Vertex {
-    fn new() -> Self {
-        Vertex([f64::NAN; 3])
-    }
-    fn set_float(&mut self, name: &str, v: f32) -> PropertyAccessResult {
-        self.set(name, v as f64)
-    }
-    fn set_double(&mut self, name: &str, v: f64) -> PropertyAccessResult {
-        self.set(name, v)
-    }
-    fn set_property(&mut self, name: &str, p: Property) -> PropertyAccessResult {
-        match scalar(&p) {
-            Some(v) => self.set(name, v),
-            None => PropertyAccessResult::Ignored,
-        }
-    }
-}
-
-fn scalar(p: &Property) -> Option<f64> {
-    Some(match *p {
-        Property::Char(v) => v as f64,
-        Property::UChar(v) => v as f64,
-        Property::Short(v) => v as f64,
-        Property::UShort(v) => v as f64,
-        Property::Int(v) => v as f64,
-        Property::UInt(v) => v as f64,
-        Property::Float(v) => v as f64,
-        Property::Double(v) => v,
-        _ => return None,
-    })
-}
-
-/// The points of a PLY's `vertex` element through ply-rs-bw's typed path (header, then each element in
-/// order until the vertices, earlier elements as `DefaultElement`s and dropped).
-pub fn ply_rs_typed(bytes: &[u8]) -> Result<Vec<[f64; 3]>, String> {
-    let mut reader = Reader::new(BufReader::new(Cursor::new(bytes)));
-    let vertices = Parser::<Vertex>::new();
-    let skip = Parser::<DefaultElement>::new();
-    let header = vertices.read_header(&mut reader).map_err(|e| e.to_string())?;
-    for (name, def) in &header.elements {
-        if name == "vertex" {
-            let v = vertices
-                .read_payload_for_element(&mut reader, def, &header)
-                .map_err(|e| e.to_string())?;
-            return Ok(v.into_iter().map(|v| v.0).collect());
-        }
-        skip.read_payload_for_element(&mut reader, def, &header)
-            .map_err(|e| e.to_string())?;
-    }
-    Err("no vertex element".into())
-}
-
-/// The same through ply-rs-bw's plain API: `read_ply` into `DefaultElement` maps, then x, y, z looked up.
-pub fn ply_rs_default(bytes: &[u8]) -> Result<Vec<[f64; 3]>, String> {
-    let ply = Parser::<DefaultElement>::new()
-        .read_ply(&mut Cursor::new(bytes))
-        .map_err(|e| e.to_string())?;
-    let vertices = ply.payload.get("vertex").ok_or("no vertex element")?;
-    vertices
-        .iter()
-        .map(|v| {
-            let get = |k: &str| v.get(k).and_then(scalar).ok_or(format!("vertex without {k}"));
-            Ok([get("x")?, get("y")?, get("z")?])
-        })
-        .collect()
-}
 
 /// The shared PLY files: 3DMatch fragments (binary), the LiDAR pair (binary, an extra field), the bunny
 /// scans (ascii, with a range-grid element).

@@ -32,6 +32,16 @@ unsafe impl GlobalAlloc for Counting {
         p
     }
 
+    // Forwarded rather than left to the default (alloc, then zeroing), which would touch every page of a
+    // zeroed buffer that calloc leaves unmapped until used, and so inflate the RSS this soak measures.
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        let p = unsafe { System.alloc_zeroed(layout) };
+        if !p.is_null() {
+            LIVE.fetch_add(layout.size(), Ordering::Relaxed);
+        }
+        p
+    }
+
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) };
         LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
