@@ -26,7 +26,7 @@
 //! Precision: geometry is float64, features float32. Parallelism: rayon; results do not depend on the
 //! thread count (all parallel work is split into fixed-size, independently computed pieces).
 //!
-//! Memory: a registration at the default 6,000-point cap peaks at about 270 MB on two threads. In a
+//! Memory: a registration at the default 6,000-point cap peaks at 270–320 MB on two threads. In a
 //! long-running process on glibc, the buffers it frees stay in malloc's per-thread arenas: 120–140 MB
 //! resident between calls, drifting up with the arenas' fragmentation (+13.7 % over 1,000 calls, the
 //! `soak` example). `MALLOC_MMAP_THRESHOLD_=1048576` in the environment (or `mallopt(M_MMAP_THRESHOLD,
