@@ -533,10 +533,10 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             // the pair's voxel size, as a plain registration of the pair would choose it: a cloud prepared
             // with an automatic size would bring its own estimate instead.
             let identity = metrics::rotation([0.0, 0.0, 1.0], 0.0);
-            let pair_voxel = opts
+            let mut opts = opts.clone();
+            opts.voxel_size = opts
                 .voxel_size
                 .or_else(|| biequi_core::voxel::auto_voxel_size(x, y, model_voxel));
-            let opts = pair_voxel.map_or_else(|| opts.clone(), |v| opts.clone().with_voxel_size(v));
             let unmoved = |c: &[[f64; 3]], role| {
                 let p: Vec<[f64; 3]> = c.iter().map(|p| posed(&identity, p)).collect();
                 reg.prepare_with(&p, role, &opts).with_context(|| context(0))

@@ -468,38 +468,44 @@ impl Grid {
         g
     }
 
-    /// Append the supports of the cells at Chebyshev distance exactly `r` from cell `c` to `out` as
-    /// (d², index). Returns whether the ring block `[c − r, c + r]` covers the whole grid.
-    fn ring(&self, q: &Point, c: [i64; 3], r: i64, out: &mut Vec<(f64, usize)>) -> bool {
+    /// Call `row([y, z], x0, x1)` for every row segment `x0..=x1` of the cells at Chebyshev distance
+    /// exactly `r` from cell `c` that lies inside the grid, z then y then x ascending. Returns whether the
+    /// block `[c − r, c + r]` covers the whole grid.
+    fn shell(&self, c: [i64; 3], r: i64, mut row: impl FnMut([i64; 2], i64, i64)) -> bool {
         let d = self.dims;
-        let mut row = |x0: i64, x1: i64, y: i64, z: i64| {
-            if y < 0 || y >= d[1] || z < 0 || z >= d[2] {
-                return;
-            }
+        let mut clipped = |x0: i64, x1: i64, y: i64, z: i64| {
             let (x0, x1) = (x0.max(0), x1.min(d[0] - 1));
-            if x0 > x1 {
-                return;
-            }
-            let base = d[0] * (y + d[1] * z);
-            let (a, b) = (
-                self.start[(base + x0) as usize] as usize,
-                self.start[(base + x1 + 1) as usize] as usize,
-            );
-            for (p, &j) in self.pts[a..b].iter().zip(&self.ids[a..b]) {
-                out.push((dist2(q, p), j as usize));
+            if x0 <= x1 {
+                row([y, z], x0, x1);
             }
         };
-        for z in c[2] - r..=c[2] + r {
-            for y in c[1] - r..=c[1] + r {
+        for z in (c[2] - r).max(0)..=(c[2] + r).min(d[2] - 1) {
+            for y in (c[1] - r).max(0)..=(c[1] + r).min(d[1] - 1) {
                 if r == 0 || (z - c[2]).abs() == r || (y - c[1]).abs() == r {
-                    row(c[0] - r, c[0] + r, y, z);
+                    clipped(c[0] - r, c[0] + r, y, z);
                 } else {
-                    row(c[0] - r, c[0] - r, y, z);
-                    row(c[0] + r, c[0] + r, y, z);
+                    clipped(c[0] - r, c[0] - r, y, z);
+                    clipped(c[0] + r, c[0] + r, y, z);
                 }
             }
         }
         (0..3).all(|k| c[k] - r <= 0 && c[k] + r >= d[k] - 1)
+    }
+
+    /// Positions in `pts` / `ids` of the supports in cells `x0..=x1` of row `(y, z)`.
+    fn span(&self, [y, z]: [i64; 2], x0: i64, x1: i64) -> std::ops::Range<usize> {
+        let base = self.dims[0] * (y + self.dims[1] * z);
+        self.start[(base + x0) as usize] as usize..self.start[(base + x1 + 1) as usize] as usize
+    }
+
+    /// Append the supports of the cells at Chebyshev distance exactly `r` from cell `c` to `out` as
+    /// (d², index). Returns whether the ring block `[c − r, c + r]` covers the whole grid.
+    fn ring(&self, q: &Point, c: [i64; 3], r: i64, out: &mut Vec<(f64, usize)>) -> bool {
+        self.shell(c, r, |yz, x0, x1| {
+            for k in self.span(yz, x0, x1) {
+                out.push((dist2(q, &self.pts[k]), self.ids[k] as usize));
+            }
+        })
     }
 }
 
@@ -621,7 +627,6 @@ impl Grid {
     /// possible point would have a larger tie key than the current best (so the result is the exhaustive
     /// one). Returns whether the ring block `[c − r, c + r]` covers the whole grid.
     fn nearest_in_ring(&self, q: &Point, c: [i64; 3], r: i64, r2: f64, best: &mut Option<(f64, usize)>) -> bool {
-        let d = self.dims;
         // The box of a cell, widened by a sliver of h: a point rounded into a neighbouring cell stays inside.
         let slack = self.h * 1e-6;
         let gap = |k: usize, i: i64| {
@@ -629,37 +634,19 @@ impl Grid {
             let hi = lo + self.h + 2.0 * slack;
             (lo - q[k]).max(q[k] - hi).max(0.0)
         };
-        let (lo, hi) = (c.map(|x| x - r), c.map(|x| x + r));
-        for z in lo[2].max(0)..=hi[2].min(d[2] - 1) {
-            let gz = gap(2, z);
-            for y in lo[1].max(0)..=hi[1].min(d[1] - 1) {
-                let gy = gap(1, y);
-                let base = d[0] * (y + d[1] * z);
-                let mut visit = |x: i64| {
-                    let gx = gap(0, x);
-                    let lb2 = gx * gx + gy * gy + gz * gz;
-                    if lb2 >= r2 || best.is_some_and(|(b, _)| tie_key(lb2) > tie_key(b)) {
-                        return;
-                    }
-                    let (a, b) = (
-                        self.start[(base + x) as usize] as usize,
-                        self.start[(base + x + 1) as usize] as usize,
-                    );
-                    for (p, &j) in self.pts[a..b].iter().zip(&self.ids[a..b]) {
-                        offer(best, dist2(q, p), j as usize, r2);
-                    }
-                };
-                if r == 0 || (z - c[2]).abs() == r || (y - c[1]).abs() == r {
-                    (lo[0].max(0)..=hi[0].min(d[0] - 1)).for_each(&mut visit);
-                } else {
-                    [lo[0], hi[0]]
-                        .into_iter()
-                        .filter(|x| (0..d[0]).contains(x))
-                        .for_each(&mut visit);
+        self.shell(c, r, |[y, z], x0, x1| {
+            let (gy, gz) = (gap(1, y), gap(2, z));
+            for x in x0..=x1 {
+                let gx = gap(0, x);
+                let lb2 = gx * gx + gy * gy + gz * gz;
+                if lb2 >= r2 || best.is_some_and(|(b, _)| tie_key(lb2) > tie_key(b)) {
+                    continue;
+                }
+                for k in self.span([y, z], x, x) {
+                    offer(best, dist2(q, &self.pts[k]), self.ids[k] as usize, r2);
                 }
             }
-        }
-        (0..3).all(|k| c[k] - r <= 0 && c[k] + r >= d[k] - 1)
+        })
     }
 }
 
