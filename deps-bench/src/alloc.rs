@@ -1,5 +1,6 @@
 //! A global allocator that records the largest single allocation (like fuzz/src/targets.rs) and the bytes
-//! live at the peak, so a reader's response to a declared count can be measured.
+//! live at the peak, so a reader's response to a declared count can be measured. The soak example of
+//! biequi-core compiles it too, for the bytes live between registrations.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
@@ -42,9 +43,14 @@ unsafe impl GlobalAlloc for TrackingAlloc {
     }
 }
 
+/// Bytes allocated and not yet freed.
+pub fn live() -> usize {
+    LIVE.load(Relaxed)
+}
+
 /// Run `f`; return its result, the largest single allocation and the peak of live bytes above the start.
 pub fn measure<T>(f: impl FnOnce() -> T) -> (T, usize, usize) {
-    let base = LIVE.load(Relaxed);
+    let base = live();
     LARGEST.store(0, Relaxed);
     PEAK.store(base, Relaxed);
     let out = f();

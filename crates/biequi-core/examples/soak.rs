@@ -12,59 +12,23 @@
 //! malloc arenas of the pool's threads grow, /proc/self/smaps shows); with `MALLOC_MMAP_THRESHOLD_=1048576`
 //! it stays flat (the crate docs, "Memory").
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use biequi_core::nalgebra::{Rotation3, Vector3};
 use biequi_core::{synthetic, Point, RegisterOptions, Registrar, Rigid, SplitMix64};
 
-/// The system allocator, counting the bytes currently allocated: RSS can grow with the allocator's
-/// fragmentation and caching, a leak shows here as live bytes that do not return after each call.
-struct Counting;
-
-static LIVE: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let p = unsafe { System.alloc(layout) };
-        if !p.is_null() {
-            LIVE.fetch_add(layout.size(), Ordering::Relaxed);
-        }
-        p
-    }
-
-    // Forwarded rather than left to the default (alloc, then zeroing), which would touch every page of a
-    // zeroed buffer that calloc leaves unmapped until used, and so inflate the RSS this soak measures.
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        let p = unsafe { System.alloc_zeroed(layout) };
-        if !p.is_null() {
-            LIVE.fetch_add(layout.size(), Ordering::Relaxed);
-        }
-        p
-    }
-
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) };
-        LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
-    }
-
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let p = unsafe { System.realloc(ptr, layout, new_size) };
-        if !p.is_null() {
-            LIVE.fetch_add(new_size, Ordering::Relaxed);
-            LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
-        }
-        p
-    }
-}
+// deps-bench's tracking allocator: the bytes live after each call show a leak, where RSS also grows with
+// the allocator's own fragmentation and caching.
+#[path = "../../../deps-bench/src/alloc.rs"]
+#[allow(dead_code)] // `measure` serves deps-bench
+mod alloc;
 
 #[global_allocator]
-static ALLOCATOR: Counting = Counting;
+static ALLOCATOR: alloc::TrackingAlloc = alloc::TrackingAlloc;
 
 /// Bytes allocated and not yet freed, MB.
 fn live_mb() -> f64 {
-    LIVE.load(Ordering::Relaxed) as f64 / (1024.0 * 1024.0)
+    alloc::live() as f64 / (1024.0 * 1024.0)
 }
 
 /// `VmRSS` and `VmHWM` (peak) of this process, MB.
