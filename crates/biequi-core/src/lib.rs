@@ -28,10 +28,12 @@
 //!
 //! Memory: a registration at the default 6,000-point cap peaks at 270–320 MB on two threads. In a
 //! long-running process on glibc, the buffers it frees stay in malloc's per-thread arenas: 120–140 MB
-//! resident between calls, drifting up with the arenas' fragmentation (+13.7 % over 1,000 calls, the
-//! `soak` example). `MALLOC_MMAP_THRESHOLD_=1048576` in the environment (or `mallopt(M_MMAP_THRESHOLD,
-//! 1 << 20)` at start-up) hands every freed buffer of 1 MB or more back to the system: 48 MB resident, flat
-//! over 1,000 calls, for about 18 % more CPU time (page faults).
+//! resident between calls, drifting up as the arenas add heaps (+13.7 % over 1,000 calls, the `soak`
+//! example), while the memory in use stays at 11 MB (`mallinfo2`). glibc raises its trim threshold with
+//! its mmap threshold, to up to 64 MB, so a per-thread heap (64 MB at most) never shrinks. Fixing both
+//! thresholds in the environment, `MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=1048576` (or
+//! `mallopt` at start-up), keeps 53 MB resident, flat over 320 calls, for about 3 % more CPU time (page
+//! faults); `MALLOC_MMAP_THRESHOLD_=1048576` alone keeps 48 MB for about 18 %.
 #![warn(missing_docs)]
 
 pub mod backbone;
