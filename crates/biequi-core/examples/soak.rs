@@ -8,9 +8,8 @@
 //! first tenth of the calls, at least 16, so that every pair and every allocator size class has been seen)
 //! and at the end, with the bytes the process has allocated and not freed (a counting global allocator): a
 //! leak grows those, the allocator's own fragmentation and caching grow only RSS. Exits 1 when the RSS
-//! growth from warm-up to the end exceeds PERCENT (default 5). With glibc's defaults it does (+13.7 %: the
-//! malloc arenas of the pool's threads grow, /proc/self/smaps shows); with `MALLOC_MMAP_THRESHOLD_=33554432
-//! MALLOC_TRIM_THRESHOLD_=1048576` it stays flat (the crate docs, "Memory").
+//! growth from warm-up to the end exceeds PERCENT (default 5); under glibc's defaults it does (the crate
+//! docs, "Memory", say why and which setting keeps it flat).
 
 use std::time::Instant;
 
