@@ -936,9 +936,21 @@ mod tests {
         for k in [1, 4, 16, 17, 60] {
             assert_eq!(knn(&qs, &flat, k), knn_naive(&qs, &flat, k), "flat k={k}");
         }
-        // the radius-bounded nearest neighbour is the first neighbour when it is close enough
+        // the radius-bounded nearest neighbour is the first neighbour when it is close enough, also for
+        // queries scattered about the support's edges
         let lattice = cloud(2000, 5, true);
-        for (support, queries) in [(&flat, &qs), (&lattice, &cloud(300, 15, true))] {
+        let scattered: Vec<Point> = flat
+            .iter()
+            .step_by(5)
+            .map(|p| {
+                [
+                    p[0] + 0.4 * r.normal(),
+                    p[1] + 0.4 * r.normal(),
+                    p[2] + 0.05 * r.normal(),
+                ]
+            })
+            .collect();
+        for (support, queries) in [(&flat, &qs), (&flat, &scattered), (&lattice, &cloud(300, 15, true))] {
             let one = knn_naive(queries, support, 1);
             let index = KnnIndex::new(support);
             for radius in [0.005, 0.03, 0.2, 10.0] {
