@@ -457,6 +457,8 @@ fn pair_list(a: &EvalArgs) -> anyhow::Result<Vec<(String, Vec<Pair>)>> {
 }
 
 pub fn run(a: EvalArgs) -> anyhow::Result<()> {
+    // Hundreds of registrations in one process: keep what malloc retains between them bounded (3 % CPU).
+    biequi_core::memory::limit_retained_memory();
     crate::init_threads(a.model.threads)?;
     let is_pair_list = a.dir.is_file();
     let per_scene = if is_pair_list {

@@ -1,20 +1,22 @@
 //! A soak: N registrations in one process, resident memory at the start, after warm-up and at the end.
 //!
-//!     cargo run --release -p biequi-core --example soak -- N [WEIGHTS] [--max-growth PERCENT]
+//!     cargo run --release -p biequi-core --example soak -- N [WEIGHTS] [--max-growth PERCENT] [--malloc-defaults]
 //!
 //! Registers 16 synthetic room pairs (different sizes and poses, made once up front) in turn with the
 //! shipped model (or WEIGHTS), each call with `threads = 2` (the registrar's kept 2-thread pool). RSS is
-//! read from /proc/self/status after the model and the pairs are loaded ("start"), after the warm-up (the
-//! first tenth of the calls, at least 16, so that every pair and every allocator size class has been seen)
-//! and at the end, with the bytes the process has allocated and not freed (a counting global allocator): a
-//! leak grows those, the allocator's own fragmentation and caching grow only RSS. Exits 1 when the RSS
-//! growth from warm-up to the end exceeds PERCENT (default 5); under glibc's defaults it does (the crate
-//! docs, "Memory", say why and which setting keeps it flat).
+//! read from /proc/self/status after every call, and shown after the model and the pairs are loaded
+//! ("start"), after the warm-up (the first tenth of the calls, at least 16, so that every pair and every
+//! allocator size class has been seen) and at the end, with the bytes the process has allocated and not
+//! freed (a counting global allocator): a leak grows those, the allocator's own fragmentation and caching
+//! grow only RSS. Like any long-running process it first calls `memory::limit_retained_memory`
+//! (`--malloc-defaults` skips that, to show the drift the crate's `memory` docs describe). Exits 1 when the
+//! mean RSS over the last cycle of the 16 pairs exceeds the mean over the first cycle after the warm-up by
+//! more than PERCENT (default 5).
 
 use std::time::Instant;
 
 use biequi_core::nalgebra::{Rotation3, Vector3};
-use biequi_core::{synthetic, Point, RegisterOptions, Registrar, Rigid, SplitMix64};
+use biequi_core::{memory, synthetic, Point, RegisterOptions, Registrar, Rigid, SplitMix64};
 
 // deps-bench's tracking allocator: the bytes live after each call show a leak, where RSS also grows with
 // the allocator's own fragmentation and caching.
@@ -47,11 +49,14 @@ fn rss_mb() -> (f64, f64, f64) {
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut max_growth = 5.0;
+    let mut malloc_defaults = false;
     let mut positional = Vec::new();
     let mut it = args.iter();
     while let Some(a) = it.next() {
         if a == "--max-growth" {
             max_growth = it.next().and_then(|v| v.parse().ok()).expect("--max-growth PERCENT");
+        } else if a == "--malloc-defaults" {
+            malloc_defaults = true;
         } else {
             positional.push(a.as_str());
         }
@@ -59,7 +64,8 @@ fn main() {
     let n: usize = positional
         .first()
         .and_then(|v| v.parse().ok())
-        .expect("usage: soak N [WEIGHTS] [--max-growth PERCENT]");
+        .expect("usage: soak N [WEIGHTS] [--max-growth PERCENT] [--malloc-defaults]");
+    let limited = !malloc_defaults && memory::limit_retained_memory();
     let default_weights = concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/biequi-small.safetensors");
     let weights = positional.get(1).copied().unwrap_or(default_weights);
     let reg = Registrar::from_file(weights).unwrap_or_else(|e| panic!("{weights}: {e}"));
@@ -81,6 +87,7 @@ fn main() {
 
     let start = rss_mb();
     let mut after_warm_up = start;
+    let mut rss_after_call = Vec::with_capacity(n);
     let clock = Instant::now();
     let (mut registered, mut failed) = (0usize, 0usize);
     for call in 0..n {
@@ -89,6 +96,7 @@ fn main() {
             Ok(_) => registered += 1,
             Err(_) => failed += 1,
         }
+        rss_after_call.push(rss_mb().0);
         if call + 1 == warm_up {
             after_warm_up = rss_mb();
         }
@@ -101,10 +109,20 @@ fn main() {
         }
     }
     let end = rss_mb();
-    let growth = 100.0 * (end.0 - after_warm_up.0) / after_warm_up.0;
+    // One sample moves by up to ~15 % with the allocator's state at that moment, so the growth compares the
+    // mean RSS over a cycle of the 16 pairs after the warm-up with the mean over the last cycle.
+    let cycle = pairs.len().min(n - warm_up).max(1);
+    let cycle_mean = |from: usize| rss_after_call[from..from + cycle].iter().sum::<f64>() / cycle as f64;
+    let (first, last) = (cycle_mean(warm_up.min(n - cycle)), cycle_mean(n - cycle));
+    let growth = 100.0 * (last - first) / first;
     println!(
-        "soak: {n} registrations ({registered} registered, {failed} without correspondences) in {:.0} s",
-        clock.elapsed().as_secs_f64()
+        "soak: {n} registrations ({registered} registered, {failed} without correspondences) in {:.0} s, {}",
+        clock.elapsed().as_secs_f64(),
+        if limited {
+            "malloc thresholds fixed (memory::limit_retained_memory)"
+        } else {
+            "malloc as the environment sets it"
+        }
     );
     println!("{:<28} {:>9} {:>9} {:>13}", "", "RSS MB", "peak MB", "live heap MB");
     for (label, (rss, peak, live)) in [
@@ -114,7 +132,9 @@ fn main() {
     ] {
         println!("{label:<28} {rss:>9.1} {peak:>9.1} {live:>13.2}");
     }
-    println!("growth after warm-up: {growth:+.2} % (limit {max_growth} %)");
+    println!(
+        "mean RSS over a cycle of {cycle} calls, after warm-up → last: {first:.1} → {last:.1} MB: growth {growth:+.2} % (limit {max_growth} %)"
+    );
     if growth > max_growth {
         std::process::exit(1);
     }

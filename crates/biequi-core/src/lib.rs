@@ -26,14 +26,8 @@
 //! Precision: geometry is float64, features float32. Parallelism: rayon; results do not depend on the
 //! thread count (all parallel work is split into fixed-size, independently computed pieces).
 //!
-//! Memory: a registration at the default 6,000-point cap peaks at 270–320 MB on two threads. In a
-//! long-running process on glibc, the buffers it frees stay in malloc's per-thread arenas: 120–140 MB
-//! resident between calls, drifting up as the arenas add heaps (+13.7 % over 1,000 calls, the `soak`
-//! example), while the memory in use stays at 11 MB (`mallinfo2`). glibc raises its trim threshold with
-//! its mmap threshold, to up to 64 MB, so a per-thread heap (64 MB at most) never shrinks. Fixing both
-//! thresholds in the environment, `MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=1048576` (or
-//! `mallopt` at start-up), keeps 53 MB resident, flat over 320 calls, for about 3 % more CPU time (page
-//! faults); `MALLOC_MMAP_THRESHOLD_=1048576` alone keeps 48 MB for about 18 %.
+//! Memory: a registration at the default 6,000-point cap peaks at 270–320 MB on two threads; a long-running
+//! process should call [`memory::limit_retained_memory`] once at start-up (the module says why).
 #![warn(missing_docs)]
 
 pub mod backbone;
@@ -47,6 +41,7 @@ pub mod interop;
 pub mod layers;
 pub mod lgr;
 pub mod matching;
+pub mod memory;
 pub mod model;
 pub mod refine;
 pub mod registrar;
