@@ -231,7 +231,7 @@ impl RadiusGrid {
 /// no kept point lies at squared distance `< r²` (compared as [`tie_key`]s). Returns the kept indices in
 /// visit order.
 ///
-/// The greedy visit is sequential by definition; a [`RadiusGrid`] of cell side r, built in parallel,
+/// The greedy visit is sequential by definition; a `RadiusGrid` of cell side r, built in parallel,
 /// limits each test to the kept points of the 27 surrounding cells, which gives exactly the naive result
 /// in O(N) (plus a parallel sort). At most `u32::MAX` candidates.
 pub fn subsample_level(p: &[Point], candidates: &[usize], r: f64) -> Vec<usize> {
