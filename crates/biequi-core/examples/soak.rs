@@ -96,12 +96,13 @@ fn main() {
             Ok(_) => registered += 1,
             Err(_) => failed += 1,
         }
-        rss_after_call.push(rss_mb().0);
+        let sample = rss_mb();
+        rss_after_call.push(sample.0);
         if call + 1 == warm_up {
-            after_warm_up = rss_mb();
+            after_warm_up = sample;
         }
         if (call + 1) % (n / 10).max(1) == 0 {
-            let (rss, peak, live) = rss_mb();
+            let (rss, peak, live) = sample;
             eprintln!(
                 "after {:>6} calls: RSS {rss:.1} MB, peak {peak:.1} MB, live heap {live:.2} MB",
                 call + 1

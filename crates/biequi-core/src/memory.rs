@@ -44,7 +44,7 @@ mod tests {
     #[test]
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     fn sets_the_thresholds_on_glibc() {
-        // The test binary's environment sets neither threshold (cargo passes none).
+        // Set unless the environment running the tests already sets a threshold.
         assert_eq!(
             super::limit_retained_memory(),
             std::env::var_os("MALLOC_MMAP_THRESHOLD_").is_none()
