@@ -8,7 +8,8 @@
 //! their nearest reference point in fine-feature space (`nn4`; `mnn4`: mutual nearest only), how many of the
 //! `fcos` pairs have a cosine above 0.5 / 0.7 / 0.9 (`hi5`, `hi7`, `hi9`), a soft feature-nearest-neighbour
 //! count over the same pairs (`soft05`, `soft20`: Σ exp((cos − the source point's best cosine) / τ), τ = 0.05
-//! and 0.2), and the hypothesis itself (`[R | t]` row-major, model frame, before its ICP). Run it on
+//! and 0.2), the scores of the fine correspondences it lays within the acceptance radius (`cons`: the
+//! engine's score is `max(fcos, 0) · cons`), and the hypothesis itself (`[R | t]` row-major, model frame, before its ICP). Run it on
 //! validation splits only.
 //!
 //!     cargo run --release -p biequi-cli --example hypotheses -- WEIGHTS K DATASET... > hypotheses.tsv
@@ -66,7 +67,7 @@ fn main() -> anyhow::Result<()> {
         sinkhorn_iterations: cfg.sinkhorn_iterations,
         acceptance_radius: cfg.acceptance_radius,
     };
-    println!("set\tbench\tscene\ti\tj\trank\tlgr\trre0\trte0\trre\trte\tov1\tov2\tndense\tcsim\tccount\tfcos\tfcount\tnn4\tmnn4\thi5\thi7\thi9\tsoft05\tsoft20\thypothesis");
+    println!("set\tbench\tscene\ti\tj\trank\tlgr\trre0\trte0\trre\trte\tov1\tov2\tndense\tcsim\tccount\tfcos\tfcount\tnn4\tmnn4\thi5\thi7\thi9\tsoft05\tsoft20\tcons\thypothesis");
     for dir in &args[3..] {
         let dir = Path::new(dir);
         let set = dir.file_name().unwrap().to_string_lossy().to_string();
@@ -169,10 +170,16 @@ fn main() -> anyhow::Result<()> {
                                 }
                             }
                         }
+                        let cons: f64 = trace
+                            .fine
+                            .iter()
+                            .zip(xs.iter().zip(&ys))
+                            .filter(|(_, (a, b))| biequi_core::lgr::is_inlier(&t, a, b, params.acceptance_radius))
+                            .fold(0.0, |sum, (f, _)| sum + f.score as f64);
                         let nn4 = feature_inliers(&t, params.acceptance_radius, false);
                         let mnn4 = feature_inliers(&t, params.acceptance_radius, true);
                         println!(
-                            "{set}\t{bench}\t{s}\t{}\t{}\t{rank}\t{lgr_count}\t{rre0:.3}\t{rte0:.4}\t{rre:.3}\t{rte:.4}\t{ov1}\t{ov2}\t{}\t{csim:.4}\t{ccount}\t{fcos:.4}\t{fcount}\t{nn4}\t{mnn4}\t{}\t{}\t{}\t{:.4}\t{:.4}\t{}",
+                            "{set}\t{bench}\t{s}\t{}\t{}\t{rank}\t{lgr_count}\t{rre0:.3}\t{rte0:.4}\t{rre:.3}\t{rte:.4}\t{ov1}\t{ov2}\t{}\t{csim:.4}\t{ccount}\t{fcos:.4}\t{fcount}\t{nn4}\t{mnn4}\t{}\t{}\t{}\t{:.4}\t{:.4}\t{cons:.4}\t{}",
                             r.i,
                             r.j,
                             dense_y.len(),

@@ -218,7 +218,7 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
         biequi_core::TRAINING_POINT_LIMIT
     );
     println!(
-        "verify_hypotheses = {:<11} # best hypotheses verified by feature agreement (--verify-hypotheses)",
+        "verify_hypotheses = {:<11} # best hypotheses verified by feature agreement × consensus (--verify-hypotheses)",
         biequi_core::VERIFY_HYPOTHESES
     );
     println!(

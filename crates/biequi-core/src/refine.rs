@@ -1,6 +1,6 @@
 //! The last stage, on the two clouds the model saw (model frame): verification of the leading
 //! local-to-global hypotheses by how well the model's features agree where each lays the source onto the
-//! reference, then trimmed point-to-plane ICP from the chosen one. Thinning the inputs to the training
+//! reference and how much of its matching each explains, then trimmed point-to-plane ICP from the chosen one. Thinning the inputs to the training
 //! density costs fine-matching accuracy (models/TRAINING-LOG.md, "Input density"); ICP on the same clouds
 //! recovers it. Exact nearest neighbours, PCA normals, invariant features and a step linearised about the
 //! pairs' own centroid all commute with rigid motions, so the stage stays equivariant.
@@ -9,6 +9,8 @@ use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 use rayon::prelude::*;
 
 use crate::geometry::{knn_with, nearest_within, KnnIndex, Point, Rigid};
+use crate::lgr::is_inlier;
+use crate::matching::FineMatch;
 use crate::tensor::unit_rows;
 
 /// Step size (model units) below which ICP stops.
@@ -185,6 +187,17 @@ impl<'a> DenseFeatures<'a> {
         }
         c
     }
+
+    /// How much of the fine matching `t` explains: the scores of the `matches` (positions within the dense
+    /// levels: the reference's indexed here, the `source` given) whose points `t` lays within `radius` of
+    /// each other, the LGR inlier test.
+    pub fn consensus(&self, source: &[Point], matches: &[FineMatch], t: &Rigid, radius: f64) -> f64 {
+        let reference = self.reference.support();
+        matches
+            .iter()
+            .filter(|m| is_inlier(t, &reference[m.ref_idx], &source[m.src_idx], radius))
+            .fold(0.0, |sum, m| sum + m.score as f64)
+    }
 }
 
 /// What [`DenseFeatures::compare`] measures of one transform.
@@ -198,7 +211,7 @@ pub struct Comparison {
     pub agreement: f64,
 }
 
-/// Relative margin within which two feature agreements count as a tie. The features are float32 and pass
+/// Relative margin within which two verification scores count as a tie. The features are float32 and pass
 /// through many layers, so a rotated input perturbs an agreement by about 1e-6 of itself; without a margin
 /// two candidates that agree equally (an untrained model's nearly constant features) could swap with the pose.
 pub const AGREEMENT_TIE: f64 = 1e-4;
@@ -214,39 +227,50 @@ pub struct Verified {
     pub refined: Vec<Rigid>,
     /// The feature agreement of each of `refined`.
     pub agreements: Vec<f64>,
+    /// The score of each of `refined`: its agreement (0 if negative) times its [`DenseFeatures::consensus`].
+    pub scores: Vec<f64>,
 }
 
 /// Choose among `candidates` (best first): every candidate gets [`VERIFY_ICP_ITERATIONS`] of [`icp`] within
-/// `radius`, then the earliest candidate whose feature [`DenseFeatures::agreement`] at `pair_radius` comes
-/// within [`AGREEMENT_TIE`] of the largest wins. `source`: the source's dense points, the rows of
-/// `features`' source features. Returns the winner after its ICP and every candidate's score, or None
-/// without candidates. Correspondences rank the candidates; the clouds and their features decide between
-/// the few best.
+/// `radius`, then the earliest candidate whose score comes within [`AGREEMENT_TIE`] of the largest wins. The
+/// score is the feature [`DenseFeatures::agreement`] at `pair_radius` (0 if negative) times the
+/// [`DenseFeatures::consensus`] of the fine `matches` at `radius`: agreement alone prefers a wrong hypothesis that lays large look-alike
+/// surfaces together (a floor on a floor), the matches alone the hypothesis that explains the most of a
+/// repeated structure; a correct one has both (on the real validation scenes the product registers six
+/// pairs more than the agreement: models/TRAINING-LOG.md, "Verification by agreement and consensus").
+/// `source`: the source's dense points, the rows of `features`' source features. Returns the winner after
+/// its ICP and every candidate's scores, or None without candidates.
 pub fn verify(
     reference: &Surface<'_>,
     source: &[Point],
     features: &DenseFeatures<'_>,
+    matches: &[FineMatch],
     candidates: &[Rigid],
     radius: f64,
     pair_radius: f64,
 ) -> Option<Verified> {
     // In parallel over the candidates; the results keep the candidates' order whatever the thread count.
-    let (refined, agreements): (Vec<Rigid>, Vec<f64>) = candidates
+    let refined: Vec<(Rigid, f64, f64)> = candidates
         .par_iter()
         .map(|c| {
             let t = icp(reference, source, c, radius, VERIFY_ICP_ITERATIONS);
-            (t, features.agreement(source, &t, pair_radius))
+            let agreement = features.agreement(source, &t, pair_radius);
+            // Disagreeing features earn nothing, however many matches the hypothesis explains.
+            (
+                t,
+                agreement,
+                agreement.max(0.0) * features.consensus(source, matches, &t, radius),
+            )
         })
-        .unzip();
-    let best = agreements.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let winner = agreements
-        .iter()
-        .position(|&s| s >= best - AGREEMENT_TIE * best.abs())?;
+        .collect();
+    let best = refined.iter().map(|r| r.2).fold(f64::NEG_INFINITY, f64::max);
+    let winner = refined.iter().position(|r| r.2 >= best - AGREEMENT_TIE * best.abs())?;
     Some(Verified {
-        transform: refined[winner],
+        transform: refined[winner].0,
         winner,
-        refined,
-        agreements,
+        agreements: refined.iter().map(|r| r.1).collect(),
+        scores: refined.iter().map(|r| r.2).collect(),
+        refined: refined.into_iter().map(|r| r.0).collect(),
     })
 }
 
@@ -297,17 +321,36 @@ mod tests {
             .collect()
     }
 
+    /// Every 10th point of `y` matched to the nearest point of `x` in the room frame (the truth), score 1.
+    fn true_matches(x: &[Point], y: &[Point]) -> Vec<FineMatch> {
+        let index = KnnIndex::new(x);
+        let sampled: Vec<Point> = y.iter().step_by(10).copied().collect();
+        nearest_within(&index, &sampled, 0.05)
+            .into_iter()
+            .enumerate()
+            .filter_map(|(i, nn)| {
+                nn.map(|(_, j)| FineMatch {
+                    ref_idx: j,
+                    src_idx: 10 * i,
+                    score: 1.0,
+                    pair: 0,
+                })
+            })
+            .collect()
+    }
+
     #[test]
     fn verification_prefers_the_candidate_whose_features_agree() {
         let (x, y) = room_pair(30_000, 2);
         let index = Surface::new(&x);
         let features = DenseFeatures::new(&x, &room_features(&x), &room_features(&y), 6);
+        let matches = true_matches(&x, &y);
         let wrong = rotation([0.0, 0.0, 1.0], 90.0, [0.4, 0.0, 0.0]);
         let near = rotation([0.3, -0.5, 0.8], 4.0, [0.05, -0.03, 0.02]);
         // Ranked first by the correspondences, the wrong candidate still loses.
-        let verified = verify(&index, &y, &features, &[wrong, near], 0.1, 0.025).unwrap();
+        let verified = verify(&index, &y, &features, &matches, &[wrong, near], 0.1, 0.025).unwrap();
         let got = verified.transform;
-        assert_eq!((verified.winner, verified.agreements.len()), (1, 2));
+        assert_eq!((verified.winner, verified.scores.len()), (1, 2));
         assert!(rotation_error(&got, &Rigid::identity()) < 0.2f64.to_radians());
         assert!(got.t.norm() < 0.01);
         let agreement = |t: &Rigid| features.agreement(&y, t, 0.025);
@@ -317,9 +360,77 @@ mod tests {
             agreement(&got),
             agreement(&wrong)
         );
+        // Each score is the agreement times the consensus of the matches.
+        for (i, t) in verified.refined.iter().enumerate() {
+            assert_eq!(verified.agreements[i], agreement(t));
+            assert_eq!(
+                verified.scores[i],
+                agreement(t).max(0.0) * features.consensus(&y, &matches, t, 0.1)
+            );
+        }
         // The winner comes back after its short ICP; no candidates, no answer.
         assert_eq!(got, icp(&index, &y, &near, 0.1, VERIFY_ICP_ITERATIONS));
-        assert!(verify(&index, &y, &features, &[], 0.1, 0.025).is_none());
+        assert!(verify(&index, &y, &features, &matches, &[], 0.1, 0.025).is_none());
+    }
+
+    #[test]
+    fn verification_asks_for_the_matches_as_well_as_the_agreement() {
+        let (x, y) = room_pair(30_000, 2);
+        let index = Surface::new(&x);
+        let matches = true_matches(&x, &y);
+        let near = rotation([0.3, -0.5, 0.8], 4.0, [0.05, -0.03, 0.02]);
+        let slid = rotation([0.0, 0.0, 1.0], 0.0, [0.3, 0.0, 0.0]);
+        // Features that vary along x with a period of 1.25 m: the source's look like the reference's where
+        // `slid` lays them (a look-alike surface), and barely alike (cosine 0.06) where the truth does.
+        let wave = |p: &[Point], shift: f64| -> Vec<f32> {
+            let k = 2.0 * std::f64::consts::PI / 1.25;
+            p.iter()
+                .flat_map(|q| [(k * (q[0] + shift)).sin() as f32, (k * (q[0] + shift)).cos() as f32])
+                .collect()
+        };
+        let features = DenseFeatures::new(&x, &wave(&x, 0.0), &wave(&y, 0.3), 2);
+        let verified = verify(&index, &y, &features, &matches, &[slid, near], 0.1, 0.025).unwrap();
+        assert!(
+            verified.agreements[0] > verified.agreements[1],
+            "agreement alone prefers the slid candidate: {:?}",
+            verified.agreements
+        );
+        assert_eq!(verified.winner, 1, "{:?}", verified.scores);
+        let explained = |t: &Rigid| features.consensus(&y, &matches, t, 0.1) / matches.len() as f64;
+        assert!(
+            explained(&verified.refined[0]) < 0.5,
+            "{}",
+            explained(&verified.refined[0])
+        );
+        assert!(
+            explained(&verified.transform) > 0.9,
+            "{}",
+            explained(&verified.transform)
+        );
+    }
+
+    #[test]
+    fn consensus_sums_the_scores_of_the_matches_laid_together() {
+        let (x, y) = room_pair(30_000, 2);
+        let features = DenseFeatures::new(&x, &vec![1.0; x.len()], &vec![1.0; y.len()], 1);
+        let mut matches = true_matches(&x, &y);
+        for (i, m) in matches.iter_mut().enumerate() {
+            m.score = (i % 3) as f32 * 0.5;
+        }
+        let t = Rigid::identity();
+        let inside: f64 = matches
+            .iter()
+            .filter(|m| is_inlier(&t, &x[m.ref_idx], &y[m.src_idx], 0.1))
+            .map(|m| m.score as f64)
+            .sum();
+        assert!(inside > 0.0);
+        assert_eq!(features.consensus(&y, &matches, &t, 0.1), inside);
+        // Moved far away, nothing is explained.
+        let away = Rigid {
+            r: nalgebra::Matrix3::identity(),
+            t: nalgebra::Vector3::new(10.0, 0.0, 0.0),
+        };
+        assert_eq!(features.consensus(&y, &matches, &away, 0.1), 0.0);
     }
 
     #[test]

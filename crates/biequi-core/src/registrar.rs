@@ -603,6 +603,7 @@ impl Registrar {
                         &surface,
                         dense,
                         &features,
+                        &fine,
                         &lgr.candidates[..m],
                         acceptance,
                         cfg.voxel_size,

@@ -157,8 +157,9 @@ class Registrar:
         refine_iterations: iterations of the final ICP refinement (``0``: the model's transform as it is,
             no verification either; ``None``: ``REFINE_ITERATIONS`` = 30).
         verify_hypotheses: how many of the model's best hypotheses to verify, after a short ICP each, by
-            how well the model's features agree where they overlap, before the final ICP (``0`` or ``1``:
-            the model's winner; ``None``: ``VERIFY_HYPOTHESES`` = 16).
+            how well the model's features agree where they overlap and how many of its matches each
+            explains, before the final ICP (``0`` or ``1``: the model's winner; ``None``:
+            ``VERIFY_HYPOTHESES`` = 16).
         num_correspondences, sinkhorn_iterations, acceptance_radius: override the model's values
             (``acceptance_radius`` in your units).
 
