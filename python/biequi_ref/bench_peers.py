@@ -47,7 +47,7 @@ radius the median nearest-neighbour spacing; 0.5 mm normal noise; seed 0), with 
 records. Raw 3DMatch fragments (the fused TSDF vertices before the usual downsampling) have about 300k points; the
 shared data holds only the preprocessed ones, so this is "a pair generated at that density" with real geometry.
 
-Results (2026-12-20, the shared 2-core machine under load) and what they mean for the timing targets:
+Results (2026-12-21, the shared 2-core machine, quiet) and what they mean for the timing targets:
 docs/PEERS.md.
 """
 from __future__ import annotations
