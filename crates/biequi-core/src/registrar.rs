@@ -27,10 +27,10 @@ pub const TRAINING_POINT_LIMIT: usize = 6000;
 /// The default of [`RegisterOptions::refine_iterations`]: ICP from a correct LGR estimate settles in 5–20.
 pub const REFINE_ITERATIONS: usize = 30;
 
-/// The default of [`RegisterOptions::verify_hypotheses`]. With the shipped weights, on the larger validation
-/// splits, feature agreement registered three pairs more from the best 16 than from the best 8 (all in
-/// low overlap, where the correct hypothesis often ranks low), and no more from 32 (models/TRAINING-LOG.md,
-/// "Larger validation split; sixteen hypotheses verified").
+/// The default of [`RegisterOptions::verify_hypotheses`]. On every validation set (real and synthetic) the
+/// verification score chooses correctly on 7 pairs more from the best 16 than from the best 8 (mostly in low
+/// overlap, where the correct hypothesis often ranks low), and on no more from 32 or 64 (models/TRAINING-LOG.md,
+/// "Verification by agreement and consensus").
 pub const VERIFY_HYPOTHESES: usize = 16;
 
 /// Options of one registration. Every field defaults to `None`, meaning "use the model's value".
