@@ -9,8 +9,8 @@
 //! `fcos` pairs have a cosine above 0.5 / 0.7 / 0.9 (`hi5`, `hi7`, `hi9`), a soft feature-nearest-neighbour
 //! count over the same pairs (`soft05`, `soft20`: Σ exp((cos − the source point's best cosine) / τ), τ = 0.05
 //! and 0.2), the scores of the fine correspondences it lays within the acceptance radius (`cons`: the
-//! engine's score is `max(fcos, 0) · cons`), and the hypothesis itself (`[R | t]` row-major, model frame, before its ICP). Run it on
-//! validation splits only.
+//! engine's score is `max(fcos, 0) · cons`), and the hypothesis itself (`[R | t]` row-major, model frame,
+//! before its ICP). Run it on validation splits only.
 //!
 //!     cargo run --release -p biequi-cli --example hypotheses -- WEIGHTS K DATASET... > hypotheses.tsv
 use biequi_core::geometry::{dist2, nearest_within, KnnIndex, Point, Rigid};

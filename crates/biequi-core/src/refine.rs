@@ -1,9 +1,10 @@
 //! The last stage, on the two clouds the model saw (model frame): verification of the leading
 //! local-to-global hypotheses by how well the model's features agree where each lays the source onto the
-//! reference and how much of its matching each explains, then trimmed point-to-plane ICP from the chosen one. Thinning the inputs to the training
-//! density costs fine-matching accuracy (models/TRAINING-LOG.md, "Input density"); ICP on the same clouds
-//! recovers it. Exact nearest neighbours, PCA normals, invariant features and a step linearised about the
-//! pairs' own centroid all commute with rigid motions, so the stage stays equivariant.
+//! reference and how much of the fine matching each explains, then trimmed point-to-plane ICP from the
+//! chosen one. Thinning the inputs to the training density costs fine-matching accuracy
+//! (models/TRAINING-LOG.md, "Input density"); ICP on the same clouds recovers it. Exact nearest neighbours,
+//! PCA normals, invariant features and a step linearised about the pairs' own centroid all commute with
+//! rigid motions, so the stage stays equivariant.
 
 use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 use rayon::prelude::*;
@@ -234,10 +235,11 @@ pub struct Verified {
 /// Choose among `candidates` (best first): every candidate gets [`VERIFY_ICP_ITERATIONS`] of [`icp`] within
 /// `radius`, then the earliest candidate whose score comes within [`AGREEMENT_TIE`] of the largest wins. The
 /// score is the feature [`DenseFeatures::agreement`] at `pair_radius` (0 if negative) times the
-/// [`DenseFeatures::consensus`] of the fine `matches` at `radius`: agreement alone prefers a wrong hypothesis that lays large look-alike
-/// surfaces together (a floor on a floor), the matches alone the hypothesis that explains the most of a
-/// repeated structure; a correct one has both (on the real validation scenes the product registers six
-/// pairs more than the agreement: models/TRAINING-LOG.md, "Verification by agreement and consensus").
+/// [`DenseFeatures::consensus`] of the fine `matches` at `radius`. Agreement alone prefers a wrong
+/// hypothesis that lays large look-alike surfaces together (a floor on a floor), the matches alone the one
+/// that explains the most of a repeated structure; a correct one has both (on the real validation scenes
+/// the product registers 106 pairs against agreement's 103: models/TRAINING-LOG.md, "Verification by
+/// agreement and consensus").
 /// `source`: the source's dense points, the rows of `features`' source features. Returns the winner after
 /// its ICP and every candidate's scores, or None without candidates.
 pub fn verify(
