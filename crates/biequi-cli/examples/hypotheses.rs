@@ -15,7 +15,7 @@
 //!     cargo run --release -p biequi-cli --example hypotheses -- WEIGHTS K DATASET... > hypotheses.tsv
 use biequi_core::geometry::{dist2, nearest_within, KnnIndex, Point, Rigid};
 use biequi_core::model::{RunParams, Timings};
-use biequi_core::refine::{icp, Surface, VERIFY_ICP_ITERATIONS};
+use biequi_core::refine::{icp, DenseFeatures, Surface, VERIFY_ICP_ITERATIONS};
 use biequi_core::registrar::{prepare, TRAINING_POINT_LIMIT};
 use biequi_core::tensor::{matmul_nt, unit_rows};
 use biequi_core::{Cloud, Registrar};
@@ -124,6 +124,8 @@ fn main() -> anyhow::Result<()> {
                             .filter(|&i| dist2(&t.apply(&dense_y[i]), &dense_x[src_nn[i]]) < radius * radius)
                             .count()
                     };
+                    // The engine's own consensus measure (`refine::verify`).
+                    let engine_features = DenseFeatures::new(dense_x, fx, fy, df);
                     let xs: Vec<Point> = trace.fine.iter().map(|c| dense_x[c.ref_idx]).collect();
                     let ys: Vec<Point> = trace.fine.iter().map(|c| dense_y[c.src_idx]).collect();
                     for (rank, c) in lgr.candidates.iter().take(k_max).enumerate() {
@@ -170,12 +172,7 @@ fn main() -> anyhow::Result<()> {
                                 }
                             }
                         }
-                        let cons: f64 = trace
-                            .fine
-                            .iter()
-                            .zip(xs.iter().zip(&ys))
-                            .filter(|(_, (a, b))| biequi_core::lgr::is_inlier(&t, a, b, params.acceptance_radius))
-                            .fold(0.0, |sum, (f, _)| sum + f.score as f64);
+                        let cons = engine_features.consensus(&dense_y, &trace.fine, &t, params.acceptance_radius);
                         let nn4 = feature_inliers(&t, params.acceptance_radius, false);
                         let mnn4 = feature_inliers(&t, params.acceptance_radius, true);
                         println!(
