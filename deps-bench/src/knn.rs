@@ -17,9 +17,9 @@ use crate::{best_ms, data_dir};
 type Tree = ImmutableKdTree<f64, 3>;
 type Nearest = Option<(f64, usize)>;
 
-/// Relative width within which two squared distances may share a tie key (a key keeps 32 significant
-/// bits: 2⁻³² relative, twice that across a binade edge) or differ by kiddo's own rounding.
-const TIE_MARGIN: f64 = 1e-9;
+/// Relative width within which two squared distances may share a tie key (a key keeps 8 significant
+/// bits: at most 2⁻⁸ relative, twice that across a binade edge), with room for kiddo's own rounding.
+const TIE_MARGIN: f64 = 1.0 / 64.0;
 
 /// [`KnnIndex::nearest_within`]'s answer from the k-d tree: the two nearest within the radius; when the
 /// second could tie the first (or the first sits at the radius), every support within the tie margin is

@@ -591,6 +591,9 @@ impl<'a> KnnIndex<'a> {
             }
             return best;
         };
+        if let Some(best) = grid.nearest_in_box(q, radius) {
+            return best;
+        }
         let c = grid.cell(q);
         let mut best = None;
         let mut r = 0i64;
@@ -621,7 +624,54 @@ fn offer(best: &mut Option<(f64, usize)>, d2: f64, j: usize, r2: f64) {
     }
 }
 
+/// Most cells [`Grid::nearest_in_box`] scans; a larger box is searched ring by ring, which can stop early.
+const BOX_CELLS: i64 = 27;
+
 impl Grid {
+    /// [`KnnIndex::nearest_within`] by a scan of every cell that meets the box `q ± radius` (a radius below
+    /// the cell side meets at most 27, mostly 8), row by row: the points of a row's cells are contiguous.
+    /// Any support within `radius` lies in the box, so the result is the exhaustive one. None (search by
+    /// rings instead) when the box meets more than [`BOX_CELLS`]; a ring search visits at least 27 cells
+    /// and pays per cell, which made it most of the ICP's time (docs/DEPENDENCIES.md, kiddo).
+    fn nearest_in_box(&self, q: &Point, radius: f64) -> Option<Option<(f64, usize)>> {
+        let r2 = radius * radius;
+        // Widened by a sliver of h: a point rounded into a neighbouring cell stays inside (as in the rings).
+        let slack = self.h * 1e-6 + radius * 1e-12;
+        let mut lo = [0i64; 3];
+        let mut hi = [0i64; 3];
+        let mut cells = 1i64;
+        for k in 0..3 {
+            let at = |v: f64| ((v - self.origin[k]) / self.h).floor().clamp(-1e15, 1e15) as i64;
+            let (a, b) = (at(q[k] - radius - slack), at(q[k] + radius + slack));
+            if b < 0 || a >= self.dims[k] {
+                return Some(None);
+            }
+            (lo[k], hi[k]) = (a.max(0), b.min(self.dims[k] - 1));
+            cells *= hi[k] - lo[k] + 1;
+        }
+        if cells > BOX_CELLS {
+            return None;
+        }
+        let gap = |k: usize, i: i64| {
+            let lo = self.origin[k] + i as f64 * self.h - slack;
+            (lo - q[k]).max(q[k] - lo - self.h - 2.0 * slack).max(0.0)
+        };
+        let mut best = None;
+        for z in lo[2]..=hi[2] {
+            let gz = gap(2, z);
+            for y in lo[1]..=hi[1] {
+                let gy = gap(1, y);
+                if gy * gy + gz * gz >= r2 {
+                    continue;
+                }
+                for k in self.span([y, z], lo[0], hi[0]) {
+                    offer(&mut best, dist2(q, &self.pts[k]), self.ids[k] as usize, r2);
+                }
+            }
+        }
+        Some(best)
+    }
+
     /// [`KnnIndex::nearest_within`]'s visit of the cells at Chebyshev distance exactly `r` from cell `c`:
     /// offers their supports to `best`, skipping each cell whose box lies beyond `r2` or whose nearest
     /// possible point would have a larger tie key than the current best (so the result is the exhaustive
