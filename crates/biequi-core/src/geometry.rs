@@ -579,6 +579,24 @@ impl<'a> KnnIndex<'a> {
         }
     }
 
+    /// [`KnnIndex::nearest_within`] told of a support `hint` near `q` (in ICP, the previous iteration's
+    /// neighbour of the same point): the same answer, from the smaller box that can still hold a support
+    /// whose tie key does not exceed the hint's.
+    pub fn nearest_within_hinted(&self, q: &Point, radius: f64, hint: Option<usize>) -> Option<(f64, usize)> {
+        let r2 = radius * radius;
+        if let (Some(j), Some(grid)) = (hint, &self.grid) {
+            let d2 = dist2(q, &self.support[j]);
+            if d2 < r2 {
+                // Every support farther than √d² / KEY_SEPARATED has a strictly larger key than the hint.
+                let reach = (d2.sqrt() / KEY_SEPARATED * (1.0 + 1e-9)).min(radius);
+                if let Some(best) = grid.nearest_in_box(q, reach, r2) {
+                    return best;
+                }
+            }
+        }
+        self.nearest_within(q, radius)
+    }
+
     /// The nearest support of `q` as (d², index) if it lies closer than `radius`: exactly
     /// [`KnnIndex::query`]'s first neighbour when that one is within `radius`, None otherwise. The search
     /// stops at `radius`, so a query far from every support costs a few cells instead of a scan.
@@ -591,7 +609,7 @@ impl<'a> KnnIndex<'a> {
             }
             return best;
         };
-        if let Some(best) = grid.nearest_in_box(q, radius) {
+        if let Some(best) = grid.nearest_in_box(q, radius, r2) {
             return best;
         }
         let c = grid.cell(q);
@@ -628,21 +646,20 @@ fn offer(best: &mut Option<(f64, usize)>, d2: f64, j: usize, r2: f64) {
 const BOX_CELLS: i64 = 27;
 
 impl Grid {
-    /// [`KnnIndex::nearest_within`] by a scan of every cell that meets the box `q ± radius` (a radius below
-    /// the cell side meets at most 27, mostly 8), row by row: the points of a row's cells are contiguous.
-    /// Any support within `radius` lies in the box, so the result is the exhaustive one. None (search by
-    /// rings instead) when the box meets more than [`BOX_CELLS`]; a ring search visits at least 27 cells
-    /// and pays per cell, which made it most of the ICP's time (docs/DEPENDENCIES.md, kiddo).
-    fn nearest_in_box(&self, q: &Point, radius: f64) -> Option<Option<(f64, usize)>> {
-        let r2 = radius * radius;
+    /// The support of smallest (tie key, index) with d² < `r2` among those in the cells that meet the box
+    /// `q ± reach` (a reach below the cell side meets at most 27, mostly 8), scanned row by row: the points
+    /// of a row's cells are contiguous. The exhaustive answer whenever every candidate lies within `reach`.
+    /// None (search by rings instead) when the box meets more than [`BOX_CELLS`]; a ring search visits at
+    /// least 27 cells and pays per cell, which made it most of the ICP's time (docs/DEPENDENCIES.md, kiddo).
+    fn nearest_in_box(&self, q: &Point, reach: f64, r2: f64) -> Option<Option<(f64, usize)>> {
         // Widened by a sliver of h: a point rounded into a neighbouring cell stays inside (as in the rings).
-        let slack = self.h * 1e-6 + radius * 1e-12;
+        let slack = self.h * 1e-6 + reach * 1e-12;
         let mut lo = [0i64; 3];
         let mut hi = [0i64; 3];
         let mut cells = 1i64;
         for k in 0..3 {
             let at = |v: f64| ((v - self.origin[k]) / self.h).floor().clamp(-1e15, 1e15) as i64;
-            let (a, b) = (at(q[k] - radius - slack), at(q[k] + radius + slack));
+            let (a, b) = (at(q[k] - reach - slack), at(q[k] + reach + slack));
             if b < 0 || a >= self.dims[k] {
                 return Some(None);
             }
@@ -656,12 +673,14 @@ impl Grid {
             let lo = self.origin[k] + i as f64 * self.h - slack;
             (lo - q[k]).max(q[k] - lo - self.h - 2.0 * slack).max(0.0)
         };
+        // A row farther than the reach (or the radius) holds no candidate.
+        let prune = (reach * reach).min(r2);
         let mut best = None;
         for z in lo[2]..=hi[2] {
             let gz = gap(2, z);
             for y in lo[1]..=hi[1] {
                 let gy = gap(1, y);
-                if gy * gy + gz * gz >= r2 {
+                if gy * gy + gz * gz > prune {
                     continue;
                 }
                 for k in self.span([y, z], lo[0], hi[0]) {
@@ -703,6 +722,21 @@ impl Grid {
 /// [`KnnIndex::nearest_within`] for all queries (parallel; results do not depend on threads).
 pub fn nearest_within(index: &KnnIndex<'_>, queries: &[Point], radius: f64) -> Vec<Option<(f64, usize)>> {
     queries.par_iter().map(|q| index.nearest_within(q, radius)).collect()
+}
+
+/// [`KnnIndex::nearest_within_hinted`] for all queries, `hints[i]` for `queries[i]` (parallel; results do
+/// not depend on threads, and equal [`nearest_within`]'s whatever the hints).
+pub fn nearest_within_hinted(
+    index: &KnnIndex<'_>,
+    queries: &[Point],
+    radius: f64,
+    hints: &[Option<usize>],
+) -> Vec<Option<(f64, usize)>> {
+    queries
+        .par_iter()
+        .zip(hints)
+        .map(|(q, &h)| index.nearest_within_hinted(q, radius, h))
+        .collect()
 }
 
 fn sort_pairs(v: &mut [(f64, usize)]) {
@@ -960,6 +994,29 @@ mod tests {
     }
 
     #[test]
+    fn a_hint_closer_than_a_tied_winner_still_finds_the_winner() {
+        // Supports 0 and 1 tie by key; 1 is the closer, 0 wins by index, and a cell boundary runs between
+        // their distances from the query. Hinted with 1, the search must still reach 0's cell.
+        let d0 = 0.1f64;
+        let d1 = (1..1000)
+            .map(|k| d0 * (1.0 - k as f64 * 1e-5))
+            .find(|d1| tie_key(d1 * d1) == tie_key(d0 * d0))
+            .expect("a closer distance with the same key");
+        let mut support = vec![[d0, 0.0, 0.0], [0.0, d1, 0.0]];
+        support.extend((0..100).map(|i| [1.0 + (i % 10) as f64 * 0.1, 1.0 + (i / 10) as f64 * 0.1, 1.0]));
+        let h = 0.2;
+        let boundary = 0.5 * (d0 + d1);
+        let index = KnnIndex {
+            support: &support,
+            grid: Grid::build(&support, [boundary - 3.0 * h, -3.0 * h, -3.0 * h], h),
+        };
+        let q = [0.0; 3];
+        let winner = Some((d0 * d0, 0));
+        assert_eq!(index.nearest_within(&q, 0.5), winner);
+        assert_eq!(index.nearest_within_hinted(&q, 0.5, Some(1)), winner);
+    }
+
+    #[test]
     fn knn_matches_brute_force_with_ties() {
         for (seed, grid) in [(4, false), (5, true)] {
             let s = cloud(2000, seed, grid);
@@ -1008,6 +1065,19 @@ mod tests {
                     .map(|i| Some((one.dist2[i], one.idx[i])).filter(|e| e.0 < radius * radius))
                     .collect();
                 assert_eq!(nearest_within(&index, queries, radius), expected, "radius {radius}");
+                // Any hint gives the same answer: the true neighbour, a tied or a far support, none.
+                for hint in [0, 1, 2, 3] {
+                    let hints: Vec<Option<usize>> = (0..queries.len())
+                        .map(|i| match hint {
+                            0 => Some(one.idx[i]),
+                            1 => Some((one.idx[i] + 1) % support.len()),
+                            2 => Some((i * 7919) % support.len()),
+                            _ => None,
+                        })
+                        .collect();
+                    let got = nearest_within_hinted(&index, queries, radius, &hints);
+                    assert_eq!(got, expected, "radius {radius}, hint {hint}");
+                }
             }
         }
         // fewer supports than k

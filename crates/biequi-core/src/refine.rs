@@ -9,7 +9,7 @@
 use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 use rayon::prelude::*;
 
-use crate::geometry::{knn_with, nearest_within, KnnIndex, Point, Rigid};
+use crate::geometry::{knn_with, nearest_within, nearest_within_hinted, KnnIndex, Point, Rigid};
 use crate::lgr::is_inlier;
 use crate::matching::FineMatch;
 use crate::tensor::unit_rows;
@@ -80,8 +80,11 @@ pub fn point_normals(points: &[Point]) -> Vec<Vector3<f64>> {
 pub fn icp(reference: &Surface<'_>, source: &[Point], init: &Rigid, radius: f64, iterations: usize) -> Rigid {
     let q = reference.points();
     let mut t = *init;
+    // Each point's neighbour of the previous iteration: a short step moves it little, so the search for
+    // the new one starts there (the answer does not depend on it).
+    let mut hints = vec![None; source.len()];
     for _ in 0..iterations {
-        let (moved, pairs) = pairs_within(&reference.index, source, &t, radius);
+        let (moved, pairs) = pairs_within(&reference.index, source, &t, radius, &mut hints);
         if pairs.len() < 3 {
             break;
         }
@@ -124,18 +127,23 @@ pub fn icp(reference: &Surface<'_>, source: &[Point], init: &Rigid, radius: f64,
 }
 
 /// The source moved by `t`, and (source index, reference index) for every moved point whose nearest
-/// reference point lies closer than `radius`.
+/// reference point lies closer than `radius`. `hints`: each source point's previous neighbour, updated.
 fn pairs_within(
     reference: &KnnIndex<'_>,
     source: &[Point],
     t: &Rigid,
     radius: f64,
+    hints: &mut [Option<usize>],
 ) -> (Vec<Point>, Vec<(usize, usize)>) {
     let moved: Vec<Point> = source.iter().map(|p| t.apply(p)).collect();
-    let pairs = nearest_within(reference, &moved, radius)
-        .into_iter()
+    let nearest = nearest_within_hinted(reference, &moved, radius, hints);
+    for (h, nn) in hints.iter_mut().zip(&nearest) {
+        *h = nn.map(|(_, j)| j);
+    }
+    let pairs = hints
+        .iter()
         .enumerate()
-        .filter_map(|(i, nn)| nn.map(|(_, j)| (i, j)))
+        .filter_map(|(i, j)| j.map(|j| (i, j)))
         .collect();
     (moved, pairs)
 }
@@ -440,7 +448,9 @@ mod tests {
         let (x, y) = room_pair(30_000, 2);
         let features = DenseFeatures::new(&x, &vec![2.0; x.len()], &vec![-3.0; y.len()], 1);
         let t = Rigid::identity();
-        let count = pairs_within(&KnnIndex::new(&x), &y, &t, 0.025).1.len();
+        let count = pairs_within(&KnnIndex::new(&x), &y, &t, 0.025, &mut vec![None; y.len()])
+            .1
+            .len();
         assert!(count > 1000, "{count}");
         // Unit length makes every feature ±1: each overlapping point adds −1.
         assert_eq!(features.agreement(&y, &t, 0.025), -(count as f64));
