@@ -83,10 +83,20 @@ fn total_order_bits(x: f64) -> u64 {
     ((b ^ (((b >> 63) as u64) >> 1) as i64) as u64) ^ (1 << 63)
 }
 
+/// `x.floor().clamp(-1e15, 1e15) as i64`, exactly (NaN: 0), without the libm call `floor` compiles to
+/// on baseline x86-64 (no SSE4.1): it was 1.6 % of a registration's time, in the grids' cell lookups.
+/// Clamped so absurd coordinates cannot overflow; clamping keeps neighbouring cells adjacent.
+#[inline]
+fn cell_index(x: f64) -> i64 {
+    let c = x.clamp(-1e15, 1e15);
+    // Exact: |c| ≤ 1e15 < 2⁵³. Truncation rounds toward zero; below zero, a fraction means one lower.
+    let t = c as i64;
+    t - ((t as f64) > c) as i64
+}
+
 #[inline]
 fn cell_of(p: &Point, r: f64) -> [i64; 3] {
-    // Clamped so absurd coordinates cannot overflow; clamping keeps neighbouring cells adjacent.
-    let f = |x: f64| (x / r).floor().clamp(-1e15, 1e15) as i64;
+    let f = |x: f64| cell_index(x / r);
     [f(p[0]), f(p[1]), f(p[2])]
 }
 
@@ -367,7 +377,7 @@ const GRID_OCCUPANCY: f64 = 6.0;
 
 impl Grid {
     fn cell(&self, p: &Point) -> [i64; 3] {
-        let f = |k: usize| ((p[k] - self.origin[k]) / self.h).floor().clamp(-1e15, 1e15) as i64;
+        let f = |k: usize| cell_index((p[k] - self.origin[k]) / self.h);
         [f(0), f(1), f(2)]
     }
 
@@ -658,7 +668,7 @@ impl Grid {
         let mut hi = [0i64; 3];
         let mut cells = 1i64;
         for k in 0..3 {
-            let at = |v: f64| ((v - self.origin[k]) / self.h).floor().clamp(-1e15, 1e15) as i64;
+            let at = |v: f64| cell_index((v - self.origin[k]) / self.h);
             let (a, b) = (at(q[k] - reach - slack), at(q[k] + reach + slack));
             if b < 0 || a >= self.dims[k] {
                 return Some(None);
@@ -990,6 +1000,29 @@ mod tests {
             for l in 1..4 {
                 assert!(pyr[l].iter().all(|i| pyr[l - 1].contains(i)), "levels nested");
             }
+        }
+    }
+
+    #[test]
+    fn cell_index_is_the_clamped_floor() {
+        let mut r = crate::weights::SplitMix64::new(3);
+        let mut xs = vec![
+            0.0,
+            -0.0,
+            1.0,
+            -1.0,
+            0.5,
+            -0.5,
+            1e-300,
+            -1e-300,
+            2.5e15,
+            -2.5e15,
+            f64::NAN,
+        ];
+        xs.extend([f64::INFINITY, f64::NEG_INFINITY, 1e15, -1e15, 1e15 - 0.5, -1e15 + 0.5]);
+        xs.extend((0..10_000).map(|i| r.normal() * 10f64.powi(i % 17 - 3)));
+        for x in xs {
+            assert_eq!(cell_index(x), x.floor().clamp(-1e15, 1e15) as i64, "{x}");
         }
     }
 
