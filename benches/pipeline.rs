@@ -6,9 +6,12 @@
 use criterion::{criterion_group, criterion_main, Criterion};
 
 use biequi::backbone::Pyramid;
-use biequi::geometry::{centroid, knn, subsample, Point};
-use biequi::matching::{coarse_matching, sinkhorn};
-use biequi::{ModelConfig, ModelWeights, RegisterOptions, Registrar};
+use biequi::geometry::{centroid, knn, nearest_within, subsample, thin, KnnIndex, Point, Rigid};
+use biequi::lgr::local_to_global;
+use biequi::matching::{coarse_matching, sinkhorn, FineMatch};
+use biequi::nalgebra::{Rotation3, Vector3};
+use biequi::refine::{icp, Surface};
+use biequi::{ModelConfig, ModelWeights, RegisterOptions, Registrar, SplitMix64};
 
 fn centred(p: &[Point]) -> Vec<Point> {
     let c = centroid(p);
@@ -68,6 +71,39 @@ fn benches(c: &mut Criterion) {
     });
     g.bench_function("sinkhorn_64x64", |b| {
         b.iter(|| sinkhorn(&z, 64, 64, 1.0, cfg.sinkhorn_iterations))
+    });
+    // The refinement and local-to-global stages on the shapes the registrar gives them: a reference thinned
+    // to the input cap, the source's dense level, 512 coarse pairs of 20 fine matches (30 % true).
+    let reference: Vec<Point> = thin(&x, cfg.voxel_size, 6000).into_iter().map(|i| x[i]).collect();
+    let dense: Vec<Point> = thin(&y, 2.0 * cfg.voxel_size, 0).into_iter().map(|i| y[i]).collect();
+    let surface = pool.install(|| Surface::new(&reference));
+    let start = Rigid {
+        r: *Rotation3::new(Vector3::new(0.0, 0.0, 3f64.to_radians())).matrix(),
+        t: Vector3::new(0.05, -0.03, 0.02),
+    };
+    g.bench_function("icp_30", |b| {
+        b.iter(|| pool.install(|| icp(&surface, &dense, &start, cfg.acceptance_radius, 30)))
+    });
+    let truth = pool.install(|| nearest_within(&KnnIndex::new(&reference), &dense, f64::INFINITY));
+    let mut rng = SplitMix64::new(5);
+    let mut pick = |n: usize| ((rng.uniform() * n as f64) as usize).min(n - 1);
+    let matches: Vec<FineMatch> = (0..512 * 20)
+        .map(|m| {
+            let src_idx = pick(dense.len());
+            let ref_idx = match truth[src_idx] {
+                Some((_, j)) if m % 10 < 3 => j,
+                _ => pick(reference.len()),
+            };
+            FineMatch {
+                ref_idx,
+                src_idx,
+                score: 0.5,
+                pair: m / 20,
+            }
+        })
+        .collect();
+    g.bench_function("local_to_global", |b| {
+        b.iter(|| pool.install(|| local_to_global(&reference, &dense, &matches, 512, &cfg, cfg.acceptance_radius)))
     });
     let every_point = RegisterOptions::default().with_threads(threads).with_max_points(0);
     g.bench_function("end_to_end", |b| b.iter(|| reg.register_with(&x, &y, &every_point)));
