@@ -343,41 +343,6 @@ pub fn dot(a: &[f32], b: &[f32]) -> f32 {
     s
 }
 
-/// `(sin x, cos x)` of an f32 argument, evaluated in f64 and rounded: correctly rounded in practice
-/// (error < 1 ulp of f32) and much faster than libm for the geometric embedding's millions of calls.
-#[inline(always)]
-pub fn sincos_f32(x: f32) -> (f32, f32) {
-    use std::f64::consts::FRAC_2_PI;
-    const PIO2_HI: f64 = std::f64::consts::FRAC_PI_2;
-    const PIO2_LO: f64 = 6.123_233_995_736_766e-17;
-    // Round to nearest with the 1.5·2^52 trick (exact for |x| < 2^50; libm's `round` is a call).
-    let x = x as f64;
-    let q = (x * FRAC_2_PI + ROUND_MAGIC_F64) - ROUND_MAGIC_F64;
-    let r = (x - q * PIO2_HI) - q * PIO2_LO;
-    let r2 = r * r;
-    // Taylor series to degree 17/16 on |r| ≤ π/4: truncation error < 1e-17.
-    let s = r
-        * (1.0
-            + r2 * (-1.0 / 6.0
-                + r2 * (1.0 / 120.0
-                    + r2 * (-1.0 / 5040.0
-                        + r2 * (1.0 / 362_880.0
-                            + r2 * (-1.0 / 39_916_800.0
-                                + r2 * (1.0 / 6_227_020_800.0 + r2 * (-1.0 / 1_307_674_368_000.0))))))));
-    let c = 1.0
-        + r2 * (-0.5
-            + r2 * (1.0 / 24.0
-                + r2 * (-1.0 / 720.0
-                    + r2 * (1.0 / 40_320.0
-                        + r2 * (-1.0 / 3_628_800.0
-                            + r2 * (1.0 / 479_001_600.0
-                                + r2 * (-1.0 / 87_178_291_200.0 + r2 * (1.0 / 20_922_789_888_000.0))))))));
-    let qi = q as i64;
-    let (sn, cs) = if qi & 1 == 0 { (s, c) } else { (c, -s) };
-    let (sn, cs) = if qi & 2 == 0 { (sn, cs) } else { (-sn, -cs) };
-    (sn as f32, cs as f32)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -492,18 +457,6 @@ mod tests {
                 "ln {s}"
             );
         }
-    }
-
-    #[test]
-    fn sincos_is_accurate() {
-        let mut worst = 0.0f64;
-        for i in 0..200_000 {
-            let x = (i as f32 - 100_000.0) * 0.00731;
-            let (s, c) = sincos_f32(x);
-            let xs = x as f64;
-            worst = worst.max((s as f64 - xs.sin()).abs()).max((c as f64 - xs.cos()).abs());
-        }
-        assert!(worst < 1.2e-7, "worst {worst}");
     }
 
     #[test]

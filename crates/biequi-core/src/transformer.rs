@@ -7,13 +7,17 @@ use crate::config::ModelConfig;
 use crate::error::WeightsError;
 use crate::geometry::{dist2, knn, Point};
 use crate::layers::{Feats, HybridFfn, LayerNorm, Linear, VnRms};
-use crate::tensor::{gemm_seq, matmul_nn, matmul_nt, sincos_f32, softmax_row, use_avx2, vn_norms_point};
+use crate::tensor::{gemm_seq, matmul_nn, matmul_nt, softmax_row, use_avx2, vn_norms_point};
 use crate::weights::{Init, Vb};
 
 type R<T> = Result<T, WeightsError>;
 
 /// Rows of the geometric embedding computed per task.
 const GEO_ROWS: usize = 4;
+
+/// Spacing in ρ of the tabulated distance embedding (cubic Hermite, as the angular one): its interpolation
+/// error is at most `h⁴/384 · ‖dist_proj‖` ≈ 2.5e-9·‖dist_proj‖ (ω ≤ 1), far below float32 rounding.
+const DIST_TABLE_STEP: f64 = 1.0 / 32.0;
 
 /// Intervals of the tabulated angular embedding over α ∈ [0, 180/σ_a] (cubic Hermite; small enough
 /// to stay in L2 cache: 2 × 2049 × d_g floats).
@@ -30,6 +34,20 @@ pub struct GeoEmbedding {
     angle_k: usize,
     omega: Vec<f32>,
     angle_table: std::sync::OnceLock<Vec<f32>>,
+    dist_table: DistTable,
+}
+
+/// `dist_proj(S(ρ)) + bias` and `dist_proj(S'(ρ))` at `ρ_k = k·DIST_TABLE_STEP` (see [`tabulate`]), grown on
+/// demand to the largest ρ a cloud needs; its rows do not depend on how far or in which order it grew.
+#[derive(Debug, Default)]
+struct DistTable(std::sync::Mutex<std::sync::Arc<Vec<f32>>>);
+
+impl Clone for DistTable {
+    fn clone(&self) -> Self {
+        Self(std::sync::Mutex::new(
+            self.0.lock().unwrap_or_else(|e| e.into_inner()).clone(),
+        ))
+    }
 }
 
 impl GeoEmbedding {
@@ -48,6 +66,7 @@ impl GeoEmbedding {
             angle_k: cfg.angle_k,
             omega,
             angle_table: std::sync::OnceLock::new(),
+            dist_table: DistTable::default(),
         })
     }
 
@@ -56,42 +75,31 @@ impl GeoEmbedding {
         self.dg
     }
 
-    /// Sinusoid `S(u)` into `out (d_g)`, interleaved sin/cos.
-    #[inline(always)]
-    pub fn sinusoid(&self, u: f32, out: &mut [f32]) {
-        for (t, &w) in self.omega.iter().enumerate() {
-            let (s, c) = sincos_f32(u * w);
-            out[2 * t] = s;
-            out[2 * t + 1] = c;
-        }
+    /// `angle_proj(S(α)) + bias` and its derivative `angle_proj(S'(α))`, tabulated (see [`tabulate`]) at
+    /// `ANGLE_TABLE_INTERVALS + 1` equally spaced α in `[0, 180/σ_a]`, built once per model. Cubic Hermite
+    /// interpolation in it differs from the formula by at most `h⁴/384 · max|f⁗| · ‖angle_proj‖` ≈
+    /// 3e-12·‖angle_proj‖ (h = 5.9e-3, ω ≤ 1), far below float32 rounding, and replaces a d_g × d_g product
+    /// and d_g/2 sin/cos per (i, j, m) by 4·d_g flops.
+    fn angle_table(&self) -> &[f32] {
+        self.angle_table.get_or_init(|| {
+            let step = 180.0 / self.sigma_a / ANGLE_TABLE_INTERVALS as f64;
+            tabulate(&self.angle_proj, &self.omega, 0..ANGLE_TABLE_INTERVALS + 1, step)
+        })
     }
 
-    /// `angle_proj(S(α)) + bias` and its derivative `angle_proj(S'(α))`, tabulated at
-    /// `ANGLE_TABLE_INTERVALS + 1` equally spaced α in `[0, 180/σ_a]` (built once per model; values
-    /// rows first, then derivative rows). Cubic Hermite interpolation in it differs from the formula by
-    /// at most `h⁴/384 · max|f⁗| · ‖angle_proj‖` ≈ 3e-12·‖angle_proj‖ (h = 5.9e-3, ω ≤ 1), far below
-    /// float32 rounding, and replaces a d_g × d_g product and d_g/2 sin/cos per (i, j, m) by 4·d_g flops.
-    pub fn angle_table(&self) -> &[f32] {
-        self.angle_table.get_or_init(|| {
-            let dg = self.dg;
-            let n = ANGLE_TABLE_INTERVALS + 1;
-            let amax = 180.0 / self.sigma_a;
-            let mut s = vec![0.0f32; n * dg];
-            let mut ds = vec![0.0f32; n * dg];
-            for k in 0..n {
-                let a = k as f64 * amax / ANGLE_TABLE_INTERVALS as f64;
-                for (t, &w) in self.omega.iter().enumerate() {
-                    let (sn, cs) = ((w as f64) * a).sin_cos();
-                    s[k * dg + 2 * t] = sn as f32;
-                    s[k * dg + 2 * t + 1] = cs as f32;
-                    ds[k * dg + 2 * t] = (w as f64 * cs) as f32;
-                    ds[k * dg + 2 * t + 1] = (-(w as f64) * sn) as f32;
-                }
-            }
-            let mut out = self.angle_proj.forward(&s, n);
-            out.extend(matmul_nt(&ds, n, dg, &self.angle_proj.weight, dg));
-            out
-        })
+    /// The distance table with at least `rows` rows (see [`DistTable`]); replaces a d_g × d_g product and
+    /// d_g/2 sin/cos per (i, j) by 4·d_g flops.
+    fn dist_rows(&self, rows: usize) -> std::sync::Arc<Vec<f32>> {
+        let dg = self.dg;
+        let mut table = self.dist_table.0.lock().unwrap_or_else(|e| e.into_inner());
+        let have = table.len() / (2 * dg);
+        if have < rows {
+            let mut grown = Vec::with_capacity(rows * 2 * dg);
+            grown.extend_from_slice(&table);
+            grown.extend(tabulate(&self.dist_proj, &self.omega, have..rows, DIST_TABLE_STEP));
+            *table = std::sync::Arc::new(grown);
+        }
+        table.clone()
     }
 
     /// The angular anchors of every superpoint: its `k_a = min(angle_k, N−1)` nearest others.
@@ -119,24 +127,28 @@ impl GeoEmbedding {
         let anchors = self.anchors(x);
         let ka = anchors.first().map_or(0, Vec::len);
         let mut out = vec![0.0f32; n * n * dg];
-        let wd = faer::MatRef::from_row_major_slice(&self.dist_proj.weight, dg, dg).transpose();
-        let bd = self.dist_proj.bias.as_deref().unwrap_or(&[]);
+        // The rows the Hermite steps below read: up to the largest ρ_ij.
+        let diameter = x
+            .iter()
+            .enumerate()
+            .flat_map(|(i, p)| x[i + 1..].iter().map(move |q| dist2(p, q)))
+            .fold(0.0f64, f64::max)
+            .sqrt();
+        let dist_rows = (diameter / self.sigma_d / DIST_TABLE_STEP) as usize + 2;
+        let dist_table = self.dist_rows(dist_rows);
         let inv_sa = 180.0 / std::f64::consts::PI / self.sigma_a;
         let table = if ka > 0 { self.angle_table() } else { &[][..] };
         let tscale = ANGLE_TABLE_INTERVALS as f64 / (180.0 / self.sigma_a);
         let hstep = ((180.0 / self.sigma_a) / ANGLE_TABLE_INTERVALS as f64) as f32;
-        let dstart = (ANGLE_TABLE_INTERVALS + 1) * dg;
         let ctx = GeoCtx {
             x,
             anchors: &anchors,
             ka,
-            wd,
-            bd,
+            dist_table: &dist_table[..dist_rows * 2 * dg],
             inv_sa,
             table,
             tscale,
             hstep,
-            dstart,
         };
         out.par_chunks_mut(GEO_ROWS * n * dg).enumerate().for_each(|(ci, blk)| {
             #[cfg(target_arch = "x86_64")]
@@ -153,23 +165,23 @@ impl GeoEmbedding {
     /// and the AVX2 entry points (bitwise-identical results: no FMA contraction).
     #[inline(always)]
     fn rows(&self, c: &GeoCtx<'_>, ci: usize, blk: &mut [f32]) {
-        let (x, anchors, ka, wd, bd) = (c.x, c.anchors, c.ka, c.wd, c.bd);
-        let (inv_sa, table, tscale, hstep, dstart) = (c.inv_sa, c.table, c.tscale, c.hstep, c.dstart);
+        let (x, anchors, ka, dist_table) = (c.x, c.anchors, c.ka, c.dist_table);
+        let (inv_sa, table, tscale, hstep) = (c.inv_sa, c.table, c.tscale, c.hstep);
         let (n, dg) = (x.len(), self.dg);
         let rows = blk.len() / (n * dg);
-        let mut sbuf = vec![0.0f32; n * dg];
+        let last_dist_interval = dist_table.len() / (2 * dg) - 2;
+        let dist_step = DIST_TABLE_STEP as f32;
         let mut amax = vec![0.0f32; dg];
         for ri in 0..rows {
             let i = ci * GEO_ROWS + ri;
             let dst = &mut blk[ri * n * dg..(ri + 1) * n * dg];
-            for j in 0..n {
-                let rho = (dist2(&x[i], &x[j]).sqrt() / self.sigma_d) as f32;
-                self.sinusoid(rho, &mut sbuf[j * dg..(j + 1) * dg]);
-            }
-            gemm_seq(dst, &sbuf, n, dg, wd, false);
-            for row in dst.chunks_exact_mut(dg) {
-                for (v, b) in row.iter_mut().zip(bd) {
-                    *v += *b;
+            for (j, row) in dst.chunks_exact_mut(dg).enumerate() {
+                let pos = dist2(&x[i], &x[j]).sqrt() / self.sigma_d / DIST_TABLE_STEP;
+                let k = (pos as usize).min(last_dist_interval);
+                let [h00, h10, h01, h11] = hermite_basis((pos - k as f64) as f32, dist_step);
+                let [v0, d0, v1, d1] = interval(dist_table, k, dg);
+                for ((((r, &a0), &a1), &b0), &b1) in row.iter_mut().zip(v0).zip(v1).zip(d0).zip(d1) {
+                    *r = h00 * a0 + h10 * b0 + h01 * a1 + h11 * b1;
                 }
             }
             if ka == 0 {
@@ -198,17 +210,8 @@ impl GeoEmbedding {
                     };
                     let pos = (ang * tscale).clamp(0.0, ANGLE_TABLE_INTERVALS as f64);
                     let k = (pos as usize).min(ANGLE_TABLE_INTERVALS - 1);
-                    let t = (pos - k as f64) as f32;
-                    // cubic Hermite basis on [α_k, α_k+1]
-                    let (t2, t3) = (t * t, t * t * t);
-                    let h00 = 2.0 * t3 - 3.0 * t2 + 1.0;
-                    let h10 = (t3 - 2.0 * t2 + t) * hstep;
-                    let h01 = -2.0 * t3 + 3.0 * t2;
-                    let h11 = (t3 - t2) * hstep;
-                    let v0 = &table[k * dg..(k + 1) * dg];
-                    let v1 = &table[(k + 1) * dg..(k + 2) * dg];
-                    let d0 = &table[dstart + k * dg..dstart + (k + 1) * dg];
-                    let d1 = &table[dstart + (k + 1) * dg..dstart + (k + 2) * dg];
+                    let [h00, h10, h01, h11] = hermite_basis((pos - k as f64) as f32, hstep);
+                    let [v0, d0, v1, d1] = interval(table, k, dg);
                     for ((((mx, &a0), &a1), &b0), &b1) in amax.iter_mut().zip(v0).zip(v1).zip(d0).zip(d1) {
                         let v = h00 * a0 + h10 * b0 + h01 * a1 + h11 * b1;
                         if v > *mx {
@@ -230,18 +233,69 @@ impl GeoEmbedding {
     }
 }
 
+/// Rows `k ∈ ks` of `proj(S(u)) + bias` and `proj(S'(u))` at `u = k·step`, interleaved per row
+/// (`[value (d_g) | derivative (d_g)]`). Each row is computed alone in float64 (each channel summed over the
+/// inputs in a fixed order), so it does not depend on the others or on the thread count.
+fn tabulate(proj: &Linear, omega: &[f32], ks: std::ops::Range<usize>, step: f64) -> Vec<f32> {
+    let dg = proj.d_out;
+    let wt: Vec<f64> = (0..dg * dg)
+        .map(|i| proj.weight[(i % dg) * dg + i / dg] as f64)
+        .collect();
+    let bias: Vec<f64> = match &proj.bias {
+        Some(b) => b.iter().map(|&v| v as f64).collect(),
+        None => vec![0.0; dg],
+    };
+    ks.into_par_iter()
+        .flat_map_iter(|k| {
+            let u = k as f64 * step;
+            let (mut value, mut slope) = (bias.clone(), vec![0.0f64; dg]);
+            for (t, &om) in omega.iter().enumerate() {
+                let om = om as f64;
+                let (sn, cs) = (om * u).sin_cos();
+                let (w_sin, w_cos) = (
+                    &wt[2 * t * dg..(2 * t + 1) * dg],
+                    &wt[(2 * t + 1) * dg..(2 * t + 2) * dg],
+                );
+                for (((v, d), &a), &b) in value.iter_mut().zip(&mut slope).zip(w_sin).zip(w_cos) {
+                    *v += a * sn + b * cs;
+                    *d += om * (a * cs - b * sn);
+                }
+            }
+            value.into_iter().chain(slope).map(|v| v as f32)
+        })
+        .collect()
+}
+
+/// Value and derivative at both ends of interval `k` of a [`tabulate`]d table: `[v_k, d_k, v_k+1, d_k+1]`.
+#[inline(always)]
+fn interval(table: &[f32], k: usize, dg: usize) -> [&[f32]; 4] {
+    let rows = &table[k * 2 * dg..(k + 2) * 2 * dg];
+    [&rows[..dg], &rows[dg..2 * dg], &rows[2 * dg..3 * dg], &rows[3 * dg..]]
+}
+
+/// The cubic Hermite basis `[h00, h10·h, h01, h11·h]` at `t ∈ [0, 1]` of an interval of width `h`.
+#[inline(always)]
+fn hermite_basis(t: f32, h: f32) -> [f32; 4] {
+    let (t2, t3) = (t * t, t * t * t);
+    [
+        2.0 * t3 - 3.0 * t2 + 1.0,
+        (t3 - 2.0 * t2 + t) * h,
+        -2.0 * t3 + 3.0 * t2,
+        (t3 - t2) * h,
+    ]
+}
+
 /// Borrowed inputs of one [`GeoEmbedding::forward`] row block.
 struct GeoCtx<'a> {
     x: &'a [Point],
     anchors: &'a [Vec<usize>],
     ka: usize,
-    wd: faer::MatRef<'a, f32>,
-    bd: &'a [f32],
+    /// The rows of the distance table this block may read.
+    dist_table: &'a [f32],
     inv_sa: f64,
     table: &'a [f32],
     tscale: f64,
     hstep: f32,
-    dstart: usize,
 }
 
 /// Columns `[h·dh, (h+1)·dh)` of an `(n, d)` matrix, contiguous `(n, dh)`.
@@ -750,6 +804,14 @@ mod tests {
     use super::*;
     use crate::weights::{SplitMix64, VarStore};
 
+    /// `S(u)` of §5.2 into `out (d_g)`, interleaved sin/cos.
+    fn sinusoid(g: &GeoEmbedding, u: f32, out: &mut [f32]) {
+        for (t, &w) in g.omega.iter().enumerate() {
+            let (s, c) = (u as f64 * w as f64).sin_cos();
+            (out[2 * t], out[2 * t + 1]) = (s as f32, c as f32);
+        }
+    }
+
     /// The literal §5.2 formula (d_g×d_g products of exact sinusoids), the oracle of the tabulated path.
     fn geo_naive(g: &GeoEmbedding, x: &[Point]) -> Vec<f32> {
         let (n, dg) = (x.len(), g.dg);
@@ -758,7 +820,7 @@ mod tests {
         let mut s = vec![0.0f32; dg];
         for i in 0..n {
             for j in 0..n {
-                g.sinusoid((dist2(&x[i], &x[j]).sqrt() / g.sigma_d) as f32, &mut s);
+                sinusoid(g, (dist2(&x[i], &x[j]).sqrt() / g.sigma_d) as f32, &mut s);
                 let mut r = g.dist_proj.forward(&s, 1);
                 let mut best = vec![f32::NEG_INFINITY; dg];
                 for &m in &anchors[i] {
@@ -769,7 +831,7 @@ mod tests {
                     } else {
                         a.cross(&b).norm().atan2(a.dot(&b)).to_degrees() / g.sigma_a
                     };
-                    g.sinusoid(ang as f32, &mut s);
+                    sinusoid(g, ang as f32, &mut s);
                     for (bb, v) in best.iter_mut().zip(g.angle_proj.forward(&s, 1)) {
                         *bb = bb.max(v);
                     }
@@ -802,6 +864,26 @@ mod tests {
             .map(|(a, b)| (a - b).abs())
             .fold(0.0f32, f32::max);
         assert!(worst < 2e-5, "worst {worst}");
+    }
+
+    /// The distance table grows on demand; what a cloud gets does not depend on what ran before it.
+    #[test]
+    fn geo_embedding_does_not_depend_on_earlier_calls() {
+        let cfg = ModelConfig::small();
+        let store = VarStore::random(9);
+        let mut r = SplitMix64::new(6);
+        let mut cloud = |scale: f64, n: usize| -> Vec<Point> {
+            (0..n)
+                .map(|_| [r.uniform() * scale, r.uniform() * scale, r.uniform()])
+                .collect()
+        };
+        let (small, large) = (cloud(1.0, 20), cloud(8.0, 45));
+        let fresh = GeoEmbedding::new(store.root().pp("geo"), &cfg).unwrap();
+        let large_first = fresh.forward(&large);
+        let used = GeoEmbedding::new(store.root().pp("geo"), &cfg).unwrap();
+        let small_first = used.forward(&small);
+        assert_eq!(used.forward(&large), large_first);
+        assert_eq!(fresh.forward(&small), small_first);
     }
 
     /// The AVX2 build of the row loop is bitwise the baseline one.
