@@ -174,6 +174,8 @@ pub struct Outcome {
     /// The registration's signals and confidence (None when it failed).
     pub signals: Option<biequi_core::Signals>,
     pub confidence: Option<f64>,
+    /// [`biequi_core::Registration::looks`] (0 when it failed).
+    pub looks: usize,
     /// (degrees, input units) between this pose's mapped-back estimate and the canonical one; `None`
     /// when either failed to register.
     pub deviation: Option<(f64, f64)>,
@@ -502,7 +504,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
             );
             writeln!(
                 w,
-                "benchmark,scene,reference,source,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,true_correspondences,seconds,status,confidence,verdict,deviation_deg,deviation,{}",
+                "benchmark,scene,reference,source,pose,rotated,axis_x,axis_y,axis_z,angle_deg,success,error,rre_deg,rte,inlier_ratio,num_correspondences,true_correspondences,seconds,status,confidence,verdict,looks,deviation_deg,deviation,{}",
                 biequi_core::Signals::NAMES.map(|n| format!("signal_{n}")).join(",")
             )?;
             Some(w)
@@ -600,6 +602,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                             status: "ok".into(),
                             signals: Some(r.signals),
                             confidence: r.confidence,
+                            looks: r.looks,
                             deviation: canonical.map(|c| metrics::deviation(&c, &est)),
                         }
                     }
@@ -616,6 +619,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         signals: None,
                         // Nothing registered: certainly not a correct registration.
                         confidence: reg.confidence_model().map(|_| 0.0),
+                        looks: 0,
                         deviation: None,
                     },
                     Err(e) => return Err(e).with_context(|| context(pose.id)),
@@ -623,7 +627,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                 if let Some(w) = csv.as_mut() {
                     writeln!(
                         w,
-                        "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{},{:.4},{},{},{},{},{},{}",
+                        "{},{},{},{},{},{},{:.6},{:.6},{:.6},{},{},{:.6e},{:.4},{:.5},{:.5},{},{},{:.4},{},{},{},{},{},{},{}",
                         benchmark,
                         csv_field(scene),
                         csv_field(&pair.reference),
@@ -645,6 +649,7 @@ pub fn run(a: EvalArgs) -> anyhow::Result<()> {
                         csv_field(&o.status),
                         o.confidence.map_or(String::new(), |p| format!("{p:.6}")),
                         o.confidence.map_or("", |p| biequi_core::Verdict::of(p).as_str()),
+                        o.looks,
                         o.deviation.map_or(String::new(), |d| format!("{:.3e}", d.0)),
                         o.deviation.map_or(String::new(), |d| format!("{:.3e}", d.1)),
                         signal_fields(o.signals.as_ref())
@@ -787,6 +792,7 @@ mod tests {
             status: "ok".into(),
             signals: None,
             confidence: None,
+            looks: 1,
             deviation: Some((0.0, 0.0)),
         }
     }

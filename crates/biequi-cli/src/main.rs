@@ -85,6 +85,10 @@ pub struct ModelArgs {
     /// final ICP (0 or 1: the local-to-global winner).
     #[arg(long, value_name = "N", default_value_t = biequi_core::VERIFY_HYPOTHESES)]
     pub verify_hypotheses: usize,
+    /// Below this confidence, register the pair again with the clouds thinned to 1.5× --max-points and
+    /// keep the more confident answer (0: never; needs the weight file's confidence model).
+    #[arg(long, value_name = "P", default_value_t = biequi_core::SECOND_LOOK_BELOW)]
+    pub second_look: f64,
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,

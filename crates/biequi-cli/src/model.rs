@@ -181,6 +181,7 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
                 "acceptance_radius": cfg.acceptance_radius,
                 "max_points": biequi_core::TRAINING_POINT_LIMIT,
                 "verify_hypotheses": biequi_core::VERIFY_HYPOTHESES,
+                "second_look": biequi_core::SECOND_LOOK_BELOW,
                 "refine_iterations": biequi_core::REFINE_ITERATIONS,
                 "threads": threads,
                 "registered_confidence": biequi_core::confidence::REGISTERED_CONFIDENCE,
@@ -220,6 +221,10 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
     println!(
         "verify_hypotheses = {:<11} # best hypotheses verified by feature agreement × consensus (--verify-hypotheses)",
         biequi_core::VERIFY_HYPOTHESES
+    );
+    println!(
+        "second_look = {:<17} # below this confidence, register again at 1.5x max_points, keep the more confident (--second-look; 0: never)",
+        biequi_core::SECOND_LOOK_BELOW
     );
     println!(
         "refine_iterations = {:<11} # final ICP iterations (--refine-iterations; 0: no ICP, no verification)",

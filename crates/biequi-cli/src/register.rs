@@ -73,7 +73,8 @@ pub fn options(m: &ModelArgs) -> RegisterOptions {
     let mut o = RegisterOptions::default()
         .with_max_points(m.max_points)
         .with_refine_iterations(m.refine_iterations)
-        .with_verify_hypotheses(m.verify_hypotheses);
+        .with_verify_hypotheses(m.verify_hypotheses)
+        .with_second_look(m.second_look);
     if let Some(v) = m.voxel_size.0 {
         o = o.with_voxel_size(v);
     }
@@ -151,6 +152,8 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
             "num_superpoints": r.num_superpoints,
             "confidence": r.confidence,
             "verdict": r.verdict,
+            "looks": r.looks,
+            "max_points": r.max_points,
             "below_min_confidence": below.is_some(),
             "signals": r.signals,
             "voxel_size": r.voxel_size,
@@ -208,6 +211,14 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
                 }
             ),
             _ => println!("confidence    - (the weights carry no confidence model)"),
+        }
+        if r.looks > 1 {
+            println!(
+                "second look   at max_points {} (the first was below --second-look {}); kept the one at {}",
+                (a.model.max_points as f64 * biequi_core::SECOND_LOOK_POINTS).round(),
+                a.model.second_look,
+                r.max_points
+            );
         }
         println!("weights       {label}");
         if let Some((rre, rte)) = gt_err {

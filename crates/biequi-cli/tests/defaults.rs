@@ -6,7 +6,7 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use biequi_core::{ModelConfig, REFINE_ITERATIONS, TRAINING_POINT_LIMIT, VERIFY_HYPOTHESES};
+use biequi_core::{ModelConfig, REFINE_ITERATIONS, SECOND_LOOK_BELOW, TRAINING_POINT_LIMIT, VERIFY_HYPOTHESES};
 use regex::Regex;
 
 fn root() -> PathBuf {
@@ -32,6 +32,7 @@ fn knobs() -> Vec<(Vec<&'static str>, f64)> {
             c.sinkhorn_iterations as f64,
         ),
         (vec!["acceptance_radius", "acceptance-radius"], c.acceptance_radius),
+        (vec!["second_look", "second-look"], SECOND_LOOK_BELOW),
     ]
 }
 

@@ -294,13 +294,21 @@ pub const THIN_RADIUS_GROWTH: f64 = 1.25;
 /// again at a [`THIN_RADIUS_GROWTH`]× larger radius. Every round is the radius rule in visit order, so the
 /// kept set moves with the cloud under rigid motions, like every level. Returns ascending indices.
 pub fn thin(p: &[Point], spacing: f64, limit: usize) -> Vec<usize> {
-    let mut kept = subsample_level(p, &visit_order(p), spacing);
+    let mut kept = cap(p, subsample_level(p, &visit_order(p), spacing), spacing, limit);
+    kept.sort_unstable();
+    kept
+}
+
+/// The rounds of [`thin`] after the first: `spaced` (indices into `p`, in visit order, subsampled at
+/// `spacing`) subsampled again at growing radii while more than `limit` remain (`limit` 0: none). Keeps
+/// visit order.
+pub fn cap(p: &[Point], spaced: Vec<usize>, spacing: f64, limit: usize) -> Vec<usize> {
+    let mut kept = spaced;
     let mut radius = spacing;
     while limit > 0 && kept.len() > limit {
         radius *= THIN_RADIUS_GROWTH;
         kept = subsample_level(p, &kept, radius);
     }
-    kept.sort_unstable();
     kept
 }
 

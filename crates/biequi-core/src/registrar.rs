@@ -10,7 +10,7 @@ use crate::confidence::{measure, ConfidenceModel, Evidence, Signals, Verdict};
 use nalgebra::Vector3;
 
 use crate::error::{Cloud, Degeneracy, Error, Result, WeightsError};
-use crate::geometry::{centroid, covariance_eigenvalues, thin, Point, Rigid};
+use crate::geometry::{cap, centroid, covariance_eigenvalues, subsample_level, visit_order, Point, Rigid};
 use crate::lgr::is_inlier;
 use crate::model::{join_timed, EncodedCloud, Model, RunParams, Timings, Trace};
 use crate::refine::{icp, point_normals, verify, DenseFeatures, Surface};
@@ -32,6 +32,15 @@ pub const REFINE_ITERATIONS: usize = 30;
 /// overlap, where the correct hypothesis often ranks low), and on no more from 32 or 64 (models/TRAINING-LOG.md,
 /// "Verification by agreement and consensus").
 pub const VERIFY_HYPOTHESES: usize = 16;
+
+/// The default of [`RegisterOptions::second_look`]: below this confidence the engine registers the pair
+/// again at a denser cap and keeps the more confident answer. On the real validation scenes a second look
+/// at 0.3 runs on 11 % of the 3DMatch and 46 % of the 3DLoMatch pairs (models/TRAINING-LOG.md, "Second look").
+pub const SECOND_LOOK_BELOW: f64 = 0.3;
+
+/// The second look's thinning cap, as a multiple of [`RegisterOptions::max_points`]: a denser input gives
+/// the model other superpoints and other matches, and on the pairs the first look gets wrong, often right ones.
+pub const SECOND_LOOK_POINTS: f64 = 1.5;
 
 /// Options of one registration. Every field defaults to `None`, meaning "use the model's value".
 ///
@@ -73,6 +82,12 @@ pub struct RegisterOptions {
     /// points agree best in the model's features wins) before the final ICP. `None` (default):
     /// [`VERIFY_HYPOTHESES`]. `Some(0)` or `Some(1)`: the local-to-global winner.
     pub verify_hypotheses: Option<usize>,
+    /// When the confidence is below this, register again with the inputs thinned to
+    /// [`SECOND_LOOK_POINTS`]× `max_points` and keep the more confident of the two answers
+    /// ([`Registration::looks`] says whether it ran). `None` (default): [`SECOND_LOOK_BELOW`]. `Some(0.0)`:
+    /// never. Needs the weight file's confidence model and thinning (`max_points` not 0). The choice compares
+    /// pose-invariant confidences, so it moves with the inputs like every stage.
+    pub second_look: Option<f64>,
     /// Worker threads. `None` (default): the current rayon pool (the global pool unless called inside
     /// `ThreadPool::install`). `Some(n)`: the registrar's pool of n threads, built on first use and kept
     /// (clones and concurrent calls share it). Results do not depend on the thread count (bitwise
@@ -116,6 +131,12 @@ impl RegisterOptions {
     /// Set [`RegisterOptions::verify_hypotheses`].
     pub fn with_verify_hypotheses(mut self, n: usize) -> Self {
         self.verify_hypotheses = Some(n);
+        self
+    }
+
+    /// Set [`RegisterOptions::second_look`].
+    pub fn with_second_look(mut self, below: f64) -> Self {
+        self.second_look = Some(below);
         self
     }
 
@@ -167,6 +188,11 @@ pub struct Registration {
     pub confidence: Option<f64>,
     /// [`Verdict::of`] the confidence at the default thresholds; None without a confidence.
     pub verdict: Option<Verdict>,
+    /// How many registrations this answer was chosen from: 1, or 2 when the first's confidence was below
+    /// [`RegisterOptions::second_look`].
+    pub looks: usize,
+    /// The thinning cap the answer was registered at: [`RegisterOptions::max_points`], or the second look's.
+    pub max_points: usize,
     /// Seconds per stage.
     pub timings: Timings,
 }
@@ -231,55 +257,97 @@ pub struct Prepared {
 /// and degenerate clouds, centre, multiply by `scale` (model units per input unit), then thin at half of
 /// `voxel` (model units) to at most `max_points` (0: keep every point) and centre on what is kept.
 pub fn prepare(p: &[Point], cloud: Cloud, scale: f64, voxel: f64, max_points: usize) -> Result<Prepared> {
-    if p.is_empty() {
-        return Err(Error::EmptyCloud { cloud });
-    }
-    if let Some(index) = p.iter().position(|q| !q.iter().all(|v| v.is_finite())) {
-        return Err(Error::NonFinite { cloud, index });
-    }
-    let c = centroid(p);
-    // Centring first is exact for the model (it is translation invariant) and keeps ~1e7 coordinates
-    // from eating the float64 mantissa in distances.
-    let points: Vec<Point> = p
-        .iter()
-        .map(|q| [(q[0] - c[0]) * scale, (q[1] - c[1]) * scale, (q[2] - c[2]) * scale])
-        .collect();
-    if points.iter().all(|q| *q == points[0]) || p.iter().all(|q| q == &p[0]) {
-        return Err(Error::Degenerate {
-            cloud,
-            kind: Degeneracy::AllIdentical,
-        });
-    }
-    // MODEL.md §2 (choice): second principal standard deviation below v/2 (model units) = collinear.
-    let ev = covariance_eigenvalues(&points);
-    #[allow(clippy::neg_cmp_op_on_partial_ord)] // negated so that NaN fails the check too
-    if !(ev[1].max(0.0).sqrt() >= 0.5 * voxel) {
-        return Err(Error::Degenerate {
-            cloud,
-            kind: Degeneracy::Collinear,
-        });
-    }
-    if max_points == 0 {
-        return Ok(Prepared {
-            points,
-            input_index: (0..p.len()).collect(),
+    Ok(Spaced::new(p, cloud, scale, voxel, max_points > 0)?
+        .cap(voxel, max_points)
+        .0)
+}
+
+/// A checked cloud after the first round of thinning (at half the voxel size), which every cap shares:
+/// what a second look re-thins from without the raw cloud.
+#[derive(Debug)]
+struct Spaced {
+    /// Model units, about the input centroid; visit order.
+    points: Vec<Point>,
+    /// Input index of each of `points`.
+    input_index: Vec<usize>,
+    /// Input coordinates of each of `points`.
+    input_points: Vec<Point>,
+    /// Input coordinates of the input centroid.
+    centroid: Point,
+    scale: f64,
+}
+
+impl Spaced {
+    /// [`prepare`]'s checks, centring and scaling, then the first round of [`thin`](crate::geometry::thin) when `space` (every
+    /// point, in input order, otherwise).
+    fn new(p: &[Point], cloud: Cloud, scale: f64, voxel: f64, space: bool) -> Result<Self> {
+        if p.is_empty() {
+            return Err(Error::EmptyCloud { cloud });
+        }
+        if let Some(index) = p.iter().position(|q| !q.iter().all(|v| v.is_finite())) {
+            return Err(Error::NonFinite { cloud, index });
+        }
+        let c = centroid(p);
+        // Centring first is exact for the model (it is translation invariant) and keeps ~1e7 coordinates
+        // from eating the float64 mantissa in distances.
+        let points: Vec<Point> = p
+            .iter()
+            .map(|q| [(q[0] - c[0]) * scale, (q[1] - c[1]) * scale, (q[2] - c[2]) * scale])
+            .collect();
+        if points.iter().all(|q| *q == points[0]) || p.iter().all(|q| q == &p[0]) {
+            return Err(Error::Degenerate {
+                cloud,
+                kind: Degeneracy::AllIdentical,
+            });
+        }
+        // MODEL.md §2 (choice): second principal standard deviation below v/2 (model units) = collinear.
+        let ev = covariance_eigenvalues(&points);
+        #[allow(clippy::neg_cmp_op_on_partial_ord)] // negated so that NaN fails the check too
+        if !(ev[1].max(0.0).sqrt() >= 0.5 * voxel) {
+            return Err(Error::Degenerate {
+                cloud,
+                kind: Degeneracy::Collinear,
+            });
+        }
+        let input_index = if space {
+            subsample_level(&points, &visit_order(&points), 0.5 * voxel)
+        } else {
+            (0..p.len()).collect()
+        };
+        Ok(Self {
+            points: input_index.iter().map(|&i| points[i]).collect(),
+            input_points: input_index.iter().map(|&i| p[i]).collect(),
+            input_index,
             centroid: c,
-        });
+            scale,
+        })
     }
-    // Thinned like the training data, then centred on what is kept, as the trainer centres its clouds.
-    let input_index = thin(&points, 0.5 * voxel, max_points);
-    let kept: Vec<Point> = input_index.iter().map(|&i| points[i]).collect();
-    let ck = centroid(&kept);
-    let points = kept
-        .iter()
-        .map(|q| [q[0] - ck[0], q[1] - ck[1], q[2] - ck[2]])
-        .collect();
-    let centroid = [c[0] + ck[0] / scale, c[1] + ck[1] / scale, c[2] + ck[2] / scale];
-    Ok(Prepared {
-        points,
-        input_index,
-        centroid,
-    })
+
+    /// The rest of [`thin`](crate::geometry::thin) to at most `max_points` (0: every point), in input order, centred on what is
+    /// kept, and the kept points' input coordinates.
+    fn cap(&self, voxel: f64, max_points: usize) -> (Prepared, Vec<Point>) {
+        let mut kept = cap(&self.points, (0..self.points.len()).collect(), 0.5 * voxel, max_points);
+        kept.sort_unstable_by_key(|&k| self.input_index[k]);
+        let ck = if max_points == 0 {
+            [0.0; 3]
+        } else {
+            centroid(&kept.iter().map(|&k| self.points[k]).collect::<Vec<_>>())
+        };
+        let points = kept
+            .iter()
+            .map(|&k| {
+                let q = self.points[k];
+                [q[0] - ck[0], q[1] - ck[1], q[2] - ck[2]]
+            })
+            .collect();
+        let (c, s) = (self.centroid, self.scale);
+        let prepared = Prepared {
+            points,
+            input_index: kept.iter().map(|&k| self.input_index[k]).collect(),
+            centroid: [c[0] + ck[0] / s, c[1] + ck[1] / s, c[2] + ck[2] / s],
+        };
+        (prepared, kept.iter().map(|&k| self.input_points[k]).collect())
+    }
 }
 
 impl Registrar {
@@ -490,10 +558,17 @@ impl Registrar {
         if params.num_correspondences == 0 {
             return Err(Error::InvalidOptions("num_correspondences must be ≥ 1".into()));
         }
+        let second_look = opts.second_look.unwrap_or(SECOND_LOOK_BELOW);
+        if !(0.0..=1.0).contains(&second_look) {
+            return Err(Error::InvalidOptions(format!(
+                "second_look must be a confidence in [0, 1], got {second_look}"
+            )));
+        }
         Ok(Settings {
             voxel_size,
             scale,
             max_points: opts.max_points.unwrap_or(TRAINING_POINT_LIMIT),
+            second_look,
             params,
         })
     }
@@ -506,16 +581,31 @@ impl Registrar {
         settings: &Settings,
         timings: &mut Timings,
     ) -> Result<PreparedCloud> {
-        let cfg = &self.model.config;
         let t = Instant::now();
-        let frame = prepare(points, role, settings.scale, cfg.voxel_size, settings.max_points)?;
-        let input_points = frame.input_index.iter().map(|&i| points[i]).collect();
+        let voxel = self.model.config.voxel_size;
+        let spaced = Spaced::new(points, role, settings.scale, voxel, settings.max_points > 0)?;
+        timings.prepare += t.elapsed().as_secs_f64();
+        self.cap_and_encode(Arc::new(spaced), role, settings, timings)
+    }
+
+    /// [`Registrar::prepare_cloud`] from the first round of thinning on.
+    fn cap_and_encode(
+        &self,
+        spaced: Arc<Spaced>,
+        role: Cloud,
+        settings: &Settings,
+        timings: &mut Timings,
+    ) -> Result<PreparedCloud> {
+        let t = Instant::now();
+        let (frame, input_points) = spaced.cap(self.model.config.voxel_size, settings.max_points);
         timings.prepare += t.elapsed().as_secs_f64();
         let encoded = self.model.encode(&frame.points, role, timings)?;
         Ok(PreparedCloud {
             frame,
             input_points,
             encoded,
+            spaced,
+            second_look: OnceLock::new(),
             normals: OnceLock::new(),
             model_id: self.id,
             voxel_size: settings.voxel_size,
@@ -557,9 +647,7 @@ impl Registrar {
         traced: bool,
     ) -> Result<(Registration, Option<Trace>)> {
         let t_all = Instant::now();
-        let cfg = &self.model.config;
         let settings = self.settings(opts, self.pair_voxel(opts, &reference, &source)?)?;
-        let acceptance = settings.params.acceptance_radius;
         let mut timings = Timings::default();
         let (x, y) = join_timed(
             |t| self.prepared(reference, Cloud::Reference, &settings, t),
@@ -567,15 +655,75 @@ impl Registrar {
             &mut timings,
         );
         let (x, y) = (x?, y?);
+        let mut best = self.look(&x, &y, &settings, opts, traced, &mut timings)?;
+        let unsure = best.0.confidence.is_some_and(|c| c < settings.second_look);
+        if unsure && settings.max_points > 0 {
+            let denser = Settings {
+                max_points: (settings.max_points as f64 * SECOND_LOOK_POINTS).round() as usize,
+                ..settings.clone()
+            };
+            let (dx, dy) = join_timed(
+                |t| self.second_look_cloud(&x, Cloud::Reference, &denser, t),
+                |t| self.second_look_cloud(&y, Cloud::Source, &denser, t),
+                &mut timings,
+            );
+            // The second look only ever replaces the first: a failure of its own (no correspondences at
+            // that density) leaves the first answer.
+            if let (Some(dx), Some(dy)) = (dx, dy) {
+                if let Ok(second) = self.look(dx, dy, &denser, opts, traced, &mut timings) {
+                    if second.0.confidence > best.0.confidence {
+                        best = second;
+                    }
+                }
+            }
+            best.0.looks = 2;
+        }
+        timings.total = t_all.elapsed().as_secs_f64();
+        best.0.timings = timings;
+        Ok(best)
+    }
+
+    /// `prepared` capped at the second look's density (made once per prepared cloud, then kept).
+    fn second_look_cloud<'p>(
+        &self,
+        prepared: &'p PreparedCloud,
+        role: Cloud,
+        settings: &Settings,
+        timings: &mut Timings,
+    ) -> Option<&'p PreparedCloud> {
+        prepared
+            .second_look
+            .get_or_init(|| {
+                let denser = self
+                    .cap_and_encode(prepared.spaced.clone(), role, settings, timings)
+                    .ok()?;
+                if role == Cloud::Reference {
+                    denser.normals();
+                }
+                Some(Box::new(denser))
+            })
+            .as_deref()
+    }
+
+    /// One registration of two prepared clouds (no `timings.total`: the caller's).
+    fn look(
+        &self,
+        x: &PreparedCloud,
+        y: &PreparedCloud,
+        settings: &Settings,
+        opts: &RegisterOptions,
+        traced: bool,
+        timings: &mut Timings,
+    ) -> Result<(Registration, Option<Trace>)> {
+        let cfg = &self.model.config;
+        let acceptance = settings.params.acceptance_radius;
         let (fine, trace, lgr) = if traced {
             let (trace, lgr) = self
                 .model
-                .run_encoded(&x.encoded, &y.encoded, &settings.params, &mut timings);
+                .run_encoded(&x.encoded, &y.encoded, &settings.params, timings);
             (trace.fine.clone(), Some(trace), lgr)
         } else {
-            let (fine, lgr) = self
-                .model
-                .correspond(&x.encoded, &y.encoded, &settings.params, &mut timings);
+            let (fine, lgr) = self.model.correspond(&x.encoded, &y.encoded, &settings.params, timings);
             (fine, None, lgr)
         };
         let lgr = lgr?;
@@ -654,7 +802,6 @@ impl Registrar {
             pair_radius: cfg.voxel_size,
         });
         let confidence = self.confidence.as_ref().map(|m| m.confidence(&signals));
-        timings.total = t_all.elapsed().as_secs_f64();
         let reg = Registration {
             t_ref_src: rigid.to_array(),
             inlier_ratio: inlier_count as f64 / correspondences.len().max(1) as f64,
@@ -665,13 +812,16 @@ impl Registrar {
             signals,
             confidence,
             verdict: confidence.map(Verdict::of),
-            timings,
+            looks: 1,
+            max_points: settings.max_points,
+            timings: Timings::default(),
         };
         Ok((reg, trace))
     }
 }
 
 /// [`RegisterOptions`] in model units, checked.
+#[derive(Clone)]
 struct Settings {
     /// Input units.
     voxel_size: f64,
@@ -679,6 +829,8 @@ struct Settings {
     scale: f64,
     /// Thinning cap (0: none).
     max_points: usize,
+    /// [`RegisterOptions::second_look`] (0: never).
+    second_look: f64,
     params: RunParams,
 }
 
@@ -691,6 +843,10 @@ pub struct PreparedCloud {
     /// Input coordinates of `frame.points`.
     input_points: Vec<Point>,
     encoded: EncodedCloud,
+    /// The first round of thinning, which the second look re-caps.
+    spaced: Arc<Spaced>,
+    /// The cloud at the second look's cap, made the first time a registration needs it.
+    second_look: OnceLock<Option<Box<PreparedCloud>>>,
     /// ICP normals, made the first time the cloud is a reference (at once by [`Registrar::prepare_with`]).
     normals: OnceLock<Vec<Vector3<f64>>>,
     /// The [`Registrar::id`] that made it.

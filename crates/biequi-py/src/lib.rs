@@ -236,7 +236,7 @@ impl PyRegistrar {
 impl PyRegistrar {
     #[new]
     #[allow(clippy::too_many_arguments)] // one per Python keyword argument
-    #[pyo3(signature = (weights=None, *, voxel_size=None, threads=None, max_points=None, refine_iterations=None, verify_hypotheses=None, num_correspondences=None, sinkhorn_iterations=None, acceptance_radius=None))]
+    #[pyo3(signature = (weights=None, *, voxel_size=None, threads=None, max_points=None, refine_iterations=None, verify_hypotheses=None, second_look=None, num_correspondences=None, sinkhorn_iterations=None, acceptance_radius=None))]
     fn new(
         py: Python<'_>,
         weights: Option<&Bound<'_, PyAny>>,
@@ -245,6 +245,7 @@ impl PyRegistrar {
         max_points: Option<i64>,
         refine_iterations: Option<i64>,
         verify_hypotheses: Option<i64>,
+        second_look: Option<f64>,
         num_correspondences: Option<i64>,
         sinkhorn_iterations: Option<i64>,
         acceptance_radius: Option<f64>,
@@ -259,6 +260,13 @@ impl PyRegistrar {
         };
         positive("voxel_size", voxel_size)?;
         positive("acceptance_radius", acceptance_radius)?;
+        if let Some(p) = second_look.filter(|p| !(0.0..=1.0).contains(p)) {
+            return Err(raise(
+                py,
+                "InputError",
+                format!("second_look must be a confidence in [0, 1], got {p}"),
+            ));
+        }
         // Counts arrive as i64 so that a negative one is an InputError naming it, not an OverflowError.
         let count = |name: &str, v: Option<i64>, least: i64| match v {
             Some(n) if n < least => Err(raise(
@@ -309,6 +317,7 @@ impl PyRegistrar {
         opts.max_points = max_points;
         opts.refine_iterations = refine_iterations;
         opts.verify_hypotheses = verify_hypotheses;
+        opts.second_look = second_look;
         opts.num_correspondences = num_correspondences;
         opts.sinkhorn_iterations = sinkhorn_iterations;
         opts.acceptance_radius = acceptance_radius;
@@ -365,6 +374,8 @@ impl PyRegistrar {
         d.set_item("voxel_size", r.voxel_size)?;
         d.set_item("confidence", r.confidence)?;
         d.set_item("verdict", r.verdict.map(|v| v.as_str()))?;
+        d.set_item("looks", r.looks)?;
+        d.set_item("max_points", r.max_points)?;
         let signals = PyDict::new(py);
         for name in biequi_core::Signals::NAMES {
             signals.set_item(name, r.signals.get(name))?;
@@ -466,6 +477,7 @@ fn _biequi(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("VERIFY_HYPOTHESES", biequi_core::VERIFY_HYPOTHESES)?;
     m.add("REFINE_ITERATIONS", biequi_core::REFINE_ITERATIONS)?;
     m.add("TRAINING_POINT_LIMIT", biequi_core::TRAINING_POINT_LIMIT)?;
+    m.add("SECOND_LOOK_BELOW", biequi_core::SECOND_LOOK_BELOW)?;
     m.add_class::<PyRegistrar>()?;
     m.add_class::<PyPreparedCloud>()?;
     m.add_function(wrap_pyfunction!(read_point_cloud, m)?)?;

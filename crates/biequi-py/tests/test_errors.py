@@ -51,6 +51,8 @@ def test_bad_weights_and_options(tmp_path, tiny_path):
         (dict(refine_iterations=-2), "refine_iterations must be at least 0, got -2"),
         (dict(verify_hypotheses=-1), "verify_hypotheses must be at least 0"),
         (dict(sinkhorn_iterations=-1), "sinkhorn_iterations must be at least 0"),
+        (dict(second_look=1.5), r"second_look must be a confidence in \[0, 1\], got 1.5"),
+        (dict(second_look=float("nan")), "second_look must be a confidence"),
     ]:
         with pytest.raises(biequi.InputError, match=needle):
             biequi.Registrar(tiny_path, **kw)

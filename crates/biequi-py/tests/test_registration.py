@@ -163,3 +163,15 @@ def test_prepared_clouds_register_like_arrays(registrar, tiny_path, golden):
         registrar.prepare(x, role="map")
     with pytest.raises(biequi.InputError, match="another Registrar"):
         biequi.Registrar(tiny_path).register(px, y)
+
+
+@pytest.mark.skipif(biequi.embedded_weights() is None, reason="this build embeds no model")
+def test_a_second_look_keeps_the_more_confident_answer(golden):
+    x, y = golden["ref.points"], golden["src.points"]
+    once = biequi.Registrar(second_look=0.0, threads=2).register(x, y)
+    always = biequi.Registrar(second_look=1.0, threads=2).register(x, y)
+    assert (once.looks, once.max_points) == (1, biequi.TRAINING_POINT_LIMIT)
+    assert always.looks == 2 and always.max_points in (biequi.TRAINING_POINT_LIMIT, biequi.TRAINING_POINT_LIMIT * 3 // 2)
+    assert always.confidence >= once.confidence
+    if always.max_points == biequi.TRAINING_POINT_LIMIT:
+        np.testing.assert_array_equal(always.transform, once.transform)

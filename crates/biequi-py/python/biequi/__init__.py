@@ -33,6 +33,8 @@ REFINE_ITERATIONS: int = _biequi.REFINE_ITERATIONS
 """Default of ``Registrar(refine_iterations=)``: the engine's ``biequi_core::REFINE_ITERATIONS``."""
 TRAINING_POINT_LIMIT: int = _biequi.TRAINING_POINT_LIMIT
 """Default of ``Registrar(max_points=)``: the per-cloud cap the embedded model was trained with."""
+SECOND_LOOK_BELOW: float = _biequi.SECOND_LOOK_BELOW
+"""Default of ``Registrar(second_look=)``: the engine's ``biequi_core::SECOND_LOOK_BELOW``."""
 LOCAL_WORKERS: int = 2
 """Default of ``register_many(workers=)`` without a Dask client: pairs in flight at once on local threads.
 They share the registrar's thread pool, so a second pair only fills the gaps the first leaves (reading
@@ -50,6 +52,7 @@ __all__ = [
     "VERIFY_HYPOTHESES",
     "REFINE_ITERATIONS",
     "TRAINING_POINT_LIMIT",
+    "SECOND_LOOK_BELOW",
     "LOCAL_WORKERS",
     "BiequiError",
     "InputError",
@@ -93,6 +96,11 @@ class RegistrationResult:
     verdict: Optional[str] = None
     """``"registered"``, ``"uncertain"`` or ``"no_overlap"`` at the default thresholds; None without a
     confidence."""
+    looks: int = 1
+    """How many registrations the answer was chosen from: 2 when the first one's confidence was below
+    ``second_look``."""
+    max_points: int = 0
+    """The thinning cap the answer was registered at: ``max_points``, or the second look's."""
     signals: Dict[str, float] = field(default_factory=dict)
     """What the engine measured of its answer (pose-invariant): inlier ratio, overlap, runner-up margins..."""
 
@@ -160,6 +168,9 @@ class Registrar:
             how well the model's features agree where they overlap and how many of its matches each
             explains, before the final ICP (``0`` or ``1``: the model's winner; ``None``:
             ``VERIFY_HYPOTHESES`` = 16).
+        second_look: below this confidence, register the pair again with the clouds thinned to 1.5×
+            ``max_points`` and keep the more confident answer (``0``: never; ``None``:
+            ``SECOND_LOOK_BELOW`` = 0.3). Needs the weight file's confidence model.
         num_correspondences, sinkhorn_iterations, acceptance_radius: override the model's values
             (``acceptance_radius`` in your units).
 
@@ -178,6 +189,7 @@ class Registrar:
         max_points: Optional[int] = None,
         refine_iterations: Optional[int] = None,
         verify_hypotheses: Optional[int] = None,
+        second_look: Optional[float] = None,
         num_correspondences: Optional[int] = None,
         sinkhorn_iterations: Optional[int] = None,
         acceptance_radius: Optional[float] = None,
@@ -192,6 +204,7 @@ class Registrar:
             max_points=max_points,
             refine_iterations=refine_iterations,
             verify_hypotheses=verify_hypotheses,
+            second_look=second_look,
             num_correspondences=num_correspondences,
             sinkhorn_iterations=sinkhorn_iterations,
             acceptance_radius=acceptance_radius,

@@ -8,6 +8,7 @@ __version__: str
 VERIFY_HYPOTHESES: int
 REFINE_ITERATIONS: int
 TRAINING_POINT_LIMIT: int
+SECOND_LOOK_BELOW: float
 
 class Registrar:
     def __init__(
@@ -19,6 +20,7 @@ class Registrar:
         max_points: Optional[int] = None,
         refine_iterations: Optional[int] = None,
         verify_hypotheses: Optional[int] = None,
+        second_look: Optional[float] = None,
         num_correspondences: Optional[int] = None,
         sinkhorn_iterations: Optional[int] = None,
         acceptance_radius: Optional[float] = None,
