@@ -470,7 +470,8 @@ impl Registrar {
     /// [`Registrar::register_prepared`] as reference or source, any number of times. `opts.voxel_size`
     /// (`None`: auto, estimated from this cloud alone) and `opts.max_points` shape the result, which the
     /// registrations that use it must not contradict; `opts.threads` as in registration. `role` only names
-    /// the cloud in errors.
+    /// the cloud in errors. The cloud at the second look's cap ([`RegisterOptions::second_look`]) is made the
+    /// first time a registration needs it, then kept.
     pub fn prepare_with<P: PointCloud + ?Sized>(
         &self,
         points: &P,
@@ -835,8 +836,8 @@ struct Settings {
 }
 
 /// One cloud after every stage that depends on it alone ([`Registrar::prepare_with`]); either cloud of
-/// [`Registrar::register_prepared`], any number of times. Its size is that of the thinned cloud (at most
-/// `max_points` points), however large the input was.
+/// [`Registrar::register_prepared`], any number of times. It holds the thinned cloud (at most `max_points`
+/// points) and the first round of thinning's points, which a second look re-caps, not the raw input.
 #[derive(Debug, Clone)]
 pub struct PreparedCloud {
     frame: Prepared,

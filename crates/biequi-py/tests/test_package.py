@@ -35,11 +35,11 @@ def test_quoted_defaults_come_from_the_engine():
     # Docstrings and the package README quote defaults as ``NAME`` = value; each must be the engine's.
     from conftest import ROOT
 
-    quoted = re.compile(r"``([A-Z_]+)`` = (\d+)")
+    quoted = re.compile(r"``([A-Z_]+)`` = (\d+(?:\.\d+)?)")
     texts = {"Registrar docstring": inspect.getdoc(biequi.Registrar) or ""}
     texts["crates/biequi-py/README.md"] = (ROOT / "crates" / "biequi-py" / "README.md").read_text()
     for where, text in texts.items():
         for name, value in quoted.findall(text):
-            assert getattr(biequi, name) == int(value), f"{where} quotes {name} = {value}, the engine's is {getattr(biequi, name)}"
+            assert getattr(biequi, name) == float(value), f"{where} quotes {name} = {value}, the engine's is {getattr(biequi, name)}"
     found = {name for name, _ in quoted.findall(texts["Registrar docstring"])}
-    assert {"VERIFY_HYPOTHESES", "REFINE_ITERATIONS", "TRAINING_POINT_LIMIT"} <= found
+    assert {"VERIFY_HYPOTHESES", "REFINE_ITERATIONS", "TRAINING_POINT_LIMIT", "SECOND_LOOK_BELOW"} <= found
