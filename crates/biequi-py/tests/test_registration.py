@@ -67,18 +67,23 @@ def test_thread_count_does_not_change_the_result(tiny_path, golden):
 
 def test_gil_is_released(registrar, golden):
     x, y = golden["ref.points"], golden["src.points"]
-    t0 = time.perf_counter()
-    registrar.register(x, y)
-    duration = time.perf_counter() - t0
-    worker = threading.Thread(target=registrar.register, args=(x, y))
-    stamps = []
-    worker.start()
-    while worker.is_alive():
-        stamps.append(time.perf_counter())
-    worker.join()
-    gaps = np.diff(stamps) if len(stamps) > 1 else np.array([duration])
-    # With the GIL held for the whole call this thread would stall for about `duration`.
-    assert gaps.max() < 0.5 * duration, f"main thread stalled {gaps.max():.3f} s of a {duration:.3f} s call"
+    # With the GIL held for the whole call this thread would stall for about the call's duration, every time; a
+    # call of ~25 ms can also meet one scheduling hiccup of that size on a busy machine, so the best of three counts.
+    stalls = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        registrar.register(x, y)
+        duration = time.perf_counter() - t0
+        worker = threading.Thread(target=registrar.register, args=(x, y))
+        stamps = []
+        worker.start()
+        while worker.is_alive():
+            stamps.append(time.perf_counter())
+        worker.join()
+        gaps = np.diff(stamps) if len(stamps) > 1 else np.array([duration])
+        stalls.append((gaps.max() / duration, gaps.max(), duration))
+    ratio, gap, duration = min(stalls)
+    assert ratio < 0.5, f"main thread stalled {gap:.3f} s of a {duration:.3f} s call (best of 3)"
 
 
 def _child(weights, x, y, q):
