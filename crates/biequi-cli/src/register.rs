@@ -214,10 +214,8 @@ pub fn run(a: RegisterArgs) -> anyhow::Result<()> {
         }
         if r.looks > 1 {
             println!(
-                "second look   at max_points {} (the first was below --second-look {}); kept the one at {}",
-                (a.model.max_points as f64 * biequi_core::SECOND_LOOK_POINTS).round(),
-                a.model.second_look,
-                r.max_points
+                "second look   the first answer was below --second-look {}; kept the one at max_points {}",
+                a.model.second_look, r.max_points
             );
         }
         println!("weights       {label}");

@@ -328,6 +328,7 @@ impl Spaced {
     fn cap(&self, voxel: f64, max_points: usize) -> (Prepared, Vec<Point>) {
         let mut kept = cap(&self.points, (0..self.points.len()).collect(), 0.5 * voxel, max_points);
         kept.sort_unstable_by_key(|&k| self.input_index[k]);
+        // Unthinned, the points are centred already; centring again would only move them by rounding.
         let ck = if max_points == 0 {
             [0.0; 3]
         } else {
