@@ -9,13 +9,15 @@
 //! `fcos` pairs have a cosine above 0.5 / 0.7 / 0.9 (`hi5`, `hi7`, `hi9`), a soft feature-nearest-neighbour
 //! count over the same pairs (`soft05`, `soft20`: Σ exp((cos − the source point's best cosine) / τ), τ = 0.05
 //! and 0.2), the scores of the fine correspondences it lays within the acceptance radius (`cons`: the
-//! engine's score is `max(fcos, 0) · cons`), and the hypothesis itself (`[R | t]` row-major, model frame,
+//! sum of the scores), how firmly they pin the pose down (`nspread`: `Comparison::normal_spread` of the `fcos`
+//! pairs; `cspread`: the least standard deviation of the explained matches' source points, model units), the
+//! engine's score (`score`: `refine::verification_score`) and the hypothesis itself (`[R | t]` row-major, model frame,
 //! before its ICP). Run it on validation splits only.
 //!
 //!     cargo run --release -p biequi-cli --example hypotheses -- WEIGHTS K DATASET... > hypotheses.tsv
 use biequi_core::geometry::{dist2, nearest_within, KnnIndex, Point, Rigid};
 use biequi_core::model::{RunParams, Timings};
-use biequi_core::refine::{icp, DenseFeatures, Surface, VERIFY_ICP_ITERATIONS};
+use biequi_core::refine::{icp, surface_normals, verification_score, DenseFeatures, Surface, VERIFY_ICP_ITERATIONS};
 use biequi_core::registrar::{prepare, TRAINING_POINT_LIMIT};
 use biequi_core::tensor::{matmul_nt, unit_rows};
 use biequi_core::{Cloud, Registrar};
@@ -67,7 +69,7 @@ fn main() -> anyhow::Result<()> {
         sinkhorn_iterations: cfg.sinkhorn_iterations,
         acceptance_radius: cfg.acceptance_radius,
     };
-    println!("set\tbench\tscene\ti\tj\trank\tlgr\trre0\trte0\trre\trte\tov1\tov2\tndense\tcsim\tccount\tfcos\tfcount\tnn4\tmnn4\thi5\thi7\thi9\tsoft05\tsoft20\tcons\thypothesis");
+    println!("set\tbench\tscene\ti\tj\trank\tlgr\trre0\trte0\trre\trte\tov1\tov2\tndense\tcsim\tccount\tfcos\tfcount\tnn4\tmnn4\thi5\thi7\thi9\tsoft05\tsoft20\tcons\tnspread\tcspread\tscore\thypothesis");
     for dir in &args[3..] {
         let dir = Path::new(dir);
         let set = dir.file_name().unwrap().to_string_lossy().to_string();
@@ -103,7 +105,8 @@ fn main() -> anyhow::Result<()> {
                     let dense_x = pyr(0, dl);
                     let sup_x = pyr(0, sl);
                     let sup_y = pyr(1, sl);
-                    let surface = Surface::new(&x);
+                    let normals = surface_normals(&x);
+                    let surface = Surface::with_normals(&x, normals.iter().map(|n| n.normal).collect());
                     let full_index = KnnIndex::new(&x);
                     let dense_index = KnnIndex::new(dense_x);
                     let sup_index = KnnIndex::new(sup_x);
@@ -125,7 +128,11 @@ fn main() -> anyhow::Result<()> {
                             .count()
                     };
                     // The engine's own consensus measure (`refine::verify`).
-                    let engine_features = DenseFeatures::new(dense_x, fx, fy, df);
+                    let dense_normals = trace.clouds[0].pyramid.indices[dl]
+                        .iter()
+                        .map(|&k| normals[k])
+                        .collect();
+                    let engine_features = DenseFeatures::new(dense_x, dense_normals, fx, fy, df);
                     let xs: Vec<Point> = trace.fine.iter().map(|c| dense_x[c.ref_idx]).collect();
                     let ys: Vec<Point> = trace.fine.iter().map(|c| dense_y[c.src_idx]).collect();
                     for (rank, c) in lgr.candidates.iter().take(k_max).enumerate() {
@@ -172,11 +179,14 @@ fn main() -> anyhow::Result<()> {
                                 }
                             }
                         }
-                        let cons = engine_features.consensus(&dense_y, &trace.fine, &t, params.acceptance_radius);
+                        let consensus = engine_features.consensus(&dense_y, &trace.fine, &t, params.acceptance_radius);
+                        let comparison = engine_features.compare(&dense_y, &t, cfg.voxel_size);
+                        let (cons, nspread, cspread) = (consensus.score, comparison.normal_spread(), consensus.spread);
+                        let score = verification_score(&comparison, &consensus);
                         let nn4 = feature_inliers(&t, params.acceptance_radius, false);
                         let mnn4 = feature_inliers(&t, params.acceptance_radius, true);
                         println!(
-                            "{set}\t{bench}\t{s}\t{}\t{}\t{rank}\t{lgr_count}\t{rre0:.3}\t{rte0:.4}\t{rre:.3}\t{rte:.4}\t{ov1}\t{ov2}\t{}\t{csim:.4}\t{ccount}\t{fcos:.4}\t{fcount}\t{nn4}\t{mnn4}\t{}\t{}\t{}\t{:.4}\t{:.4}\t{cons:.4}\t{}",
+                            "{set}\t{bench}\t{s}\t{}\t{}\t{rank}\t{lgr_count}\t{rre0:.3}\t{rte0:.4}\t{rre:.3}\t{rte:.4}\t{ov1}\t{ov2}\t{}\t{csim:.4}\t{ccount}\t{fcos:.4}\t{fcount}\t{nn4}\t{mnn4}\t{}\t{}\t{}\t{:.4}\t{:.4}\t{cons:.4}\t{nspread:.5}\t{cspread:.4}\t{score:.4}\t{}",
                             r.i,
                             r.j,
                             dense_y.len(),

@@ -81,8 +81,8 @@ pub struct ModelArgs {
     #[arg(long, value_name = "N", default_value_t = biequi_core::REFINE_ITERATIONS)]
     pub refine_iterations: usize,
     /// How many of the best local-to-global hypotheses to verify, after a short ICP each, by how well the
-    /// model's features agree where they overlap and how many of its matches each explains, before the
-    /// final ICP (0 or 1: the local-to-global winner).
+    /// model's features agree where they overlap, how many of its matches each explains and how firmly
+    /// those pin the pose down, before the final ICP (0 or 1: the local-to-global winner).
     #[arg(long, value_name = "N", default_value_t = biequi_core::VERIFY_HYPOTHESES)]
     pub verify_hypotheses: usize,
     /// Below this confidence, register the pair again with the clouds thinned to 1.5× --max-points and

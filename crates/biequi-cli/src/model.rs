@@ -219,7 +219,7 @@ pub fn config(a: ConfigArgs) -> anyhow::Result<()> {
         biequi_core::TRAINING_POINT_LIMIT
     );
     println!(
-        "verify_hypotheses = {:<11} # best hypotheses verified by feature agreement × consensus (--verify-hypotheses)",
+        "verify_hypotheses = {:<11} # best hypotheses verified by agreement × consensus × spread (--verify-hypotheses)",
         biequi_core::VERIFY_HYPOTHESES
     );
     println!(

@@ -22,15 +22,12 @@ pub const METADATA_KEY: &str = "confidence";
 pub const CONFIDENCE_VERSION: u32 = 1;
 
 /// Default threshold of [`Verdict::Registered`]: confidence at or above it, "more likely right than wrong".
-/// On the real validation scenes (183 pairs of 3DMatch and 3DLoMatch, 500 pairs that do not overlap) it
-/// keeps 82.5 % of the correct registrations, accepts 14 % of the wrong ones and turns away 97.4 % of the
-/// non-overlapping pairs; 0.7 would turn away 99.6 % of those and keep 68.9 % (`python -m
-/// biequi_ref.confidence report`). The model is fitted on synthetic pairs only; no threshold reaches both
-/// 95 % kept and 99 % turned away there.
+/// What it keeps and turns away on the real validation scenes and the synthetic test splits is in the model
+/// card (models/README.md, "Confidence"; `python -m biequi_ref.confidence report`). The model is fitted on
+/// synthetic pairs only; no threshold reaches both 95 % kept and 99 % turned away on the real scenes.
 pub const REGISTERED_CONFIDENCE: f64 = 0.5;
 
-/// Default threshold of [`Verdict::NoOverlap`]: confidence below it. On the real validation scenes 1 of
-/// the 103 correct registrations falls below it and 62.0 % of the non-overlapping pairs do.
+/// Default threshold of [`Verdict::NoOverlap`]: confidence below it (figures: models/README.md, "Confidence").
 pub const NO_OVERLAP_CONFIDENCE: f64 = 0.2;
 
 /// What the engine measured of its own answer (model frame; lengths as multiples of the acceptance

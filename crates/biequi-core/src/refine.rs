@@ -9,7 +9,9 @@
 use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
 use rayon::prelude::*;
 
-use crate::geometry::{knn_with, nearest_within, nearest_within_hinted, KnnIndex, Point, Rigid};
+use crate::geometry::{
+    covariance_eigenvalues, knn_with, nearest_within, nearest_within_hinted, KnnIndex, Point, Rigid,
+};
 use crate::lgr::is_inlier;
 use crate::matching::FineMatch;
 use crate::tensor::unit_rows;
@@ -57,6 +59,21 @@ impl<'a> Surface<'a> {
 
 /// The normal of each point: the least principal axis of its [`NORMAL_NEIGHBOURS`] (sign arbitrary).
 pub fn point_normals(points: &[Point]) -> Vec<Vector3<f64>> {
+    surface_normals(points).iter().map(|s| s.normal).collect()
+}
+
+/// A point's normal and how well its neighbourhood defines it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceNormal {
+    /// The least principal axis of the point's [`NORMAL_NEIGHBOURS`] (sign arbitrary).
+    pub normal: Vector3<f64>,
+    /// `(λ₂ − λ₁) / λ₂` for the two least eigenvalues λ₁ ≤ λ₂ of their covariance, in [0, 1]: near 0 on a
+    /// line or a blob, where the least axis is ill-defined and turns with rounding.
+    pub planarity: f64,
+}
+
+/// [`SurfaceNormal`] of each point.
+pub fn surface_normals(points: &[Point]) -> Vec<SurfaceNormal> {
     let nn = knn_with(&KnnIndex::new(points), points, NORMAL_NEIGHBOURS);
     (0..points.len())
         .map(|i| {
@@ -67,7 +84,20 @@ pub fn point_normals(points: &[Point]) -> Vec<Vector3<f64>> {
                 m + d * d.transpose()
             });
             let eig = cov.symmetric_eigen();
-            eig.eigenvectors.column(eig.eigenvalues.imin()).into_owned()
+            let least = eig.eigenvalues.imin();
+            let second = (0..3)
+                .filter(|&k| k != least)
+                .map(|k| eig.eigenvalues[k])
+                .fold(f64::INFINITY, f64::min);
+            let l1 = eig.eigenvalues[least].max(0.0);
+            SurfaceNormal {
+                normal: eig.eigenvectors.column(least).into_owned(),
+                planarity: if second > 0.0 {
+                    ((second - l1) / second).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                },
+            }
         })
         .collect()
 }
@@ -149,21 +179,30 @@ fn pairs_within(
 }
 
 /// The model's invariant dense-level features of both clouds (docs/MODEL.md §8, `f_p`), scaled to unit
-/// length, with the reference's dense positions indexed: what [`verify`] compares once a hypothesis has
-/// laid the source onto the reference.
+/// length, with the reference's dense positions indexed and their normals: what [`verify`] compares once a
+/// hypothesis has laid the source onto the reference.
 pub struct DenseFeatures<'a> {
     reference: KnnIndex<'a>,
+    reference_normals: Vec<SurfaceNormal>,
     reference_features: Vec<f32>,
     source_features: Vec<f32>,
     dim: usize,
 }
 
 impl<'a> DenseFeatures<'a> {
-    /// `reference`: the reference's dense positions; `reference_features`, `source_features`: row-major
-    /// `(points, dim)`, one row per dense point of each cloud in the order the source is later given.
-    pub fn new(reference: &'a [Point], reference_features: &[f32], source_features: &[f32], dim: usize) -> Self {
+    /// `reference`: the reference's dense positions, and `reference_normals` the [`surface_normals`] of
+    /// each; `reference_features`, `source_features`: row-major `(points, dim)`, one row per dense point of
+    /// each cloud in the order the source is later given.
+    pub fn new(
+        reference: &'a [Point],
+        reference_normals: Vec<SurfaceNormal>,
+        reference_features: &[f32],
+        source_features: &[f32],
+        dim: usize,
+    ) -> Self {
         Self {
             reference: KnnIndex::new(reference),
+            reference_normals,
             reference_features: unit_rows(reference_features, dim),
             source_features: unit_rows(source_features, dim),
             dim,
@@ -179,7 +218,8 @@ impl<'a> DenseFeatures<'a> {
     }
 
     /// How `t` lays the dense `source` onto the dense reference: the source points it moves within
-    /// `radius` of a reference point, their squared distances and their feature agreement.
+    /// `radius` of a reference point, their squared distances, their feature agreement and the normals of
+    /// the reference points they meet.
     pub fn compare(&self, source: &[Point], t: &Rigid, radius: f64) -> Comparison {
         let d = self.dim;
         let moved: Vec<Point> = source.iter().map(|p| t.apply(p)).collect();
@@ -190,27 +230,40 @@ impl<'a> DenseFeatures<'a> {
                 &self.source_features[i * d..(i + 1) * d],
                 &self.reference_features[j * d..(j + 1) * d],
             );
+            let n = self.reference_normals[j];
             c.pairs += 1;
             c.squared_distance += d2;
             c.agreement += a.iter().zip(b).map(|(x, y)| (x * y) as f64).sum::<f64>();
+            // Weighted by planarity: an ill-defined normal, which a rotation of the input can turn, counts for
+            // little, so the sum stays continuous in the points.
+            c.normal_scatter += n.planarity * n.normal * n.normal.transpose();
         }
         c
     }
 
-    /// How much of the fine matching `t` explains: the scores of the `matches` (positions within the dense
-    /// levels: the reference's indexed here, the `source` given) whose points `t` lays within `radius` of
-    /// each other, the LGR inlier test.
-    pub fn consensus(&self, source: &[Point], matches: &[FineMatch], t: &Rigid, radius: f64) -> f64 {
+    /// How much of the fine matching `t` explains: the `matches` (positions within the dense levels: the
+    /// reference's indexed here, the `source` given) whose points `t` lays within `radius` of each other, the
+    /// LGR inlier test.
+    pub fn consensus(&self, source: &[Point], matches: &[FineMatch], t: &Rigid, radius: f64) -> Consensus {
         let reference = self.reference.support();
-        matches
+        let explained: Vec<&FineMatch> = matches
             .iter()
             .filter(|m| is_inlier(t, &reference[m.ref_idx], &source[m.src_idx], radius))
-            .fold(0.0, |sum, m| sum + m.score as f64)
+            .collect();
+        let points: Vec<Point> = explained.iter().map(|m| source[m.src_idx]).collect();
+        Consensus {
+            score: explained.iter().fold(0.0, |sum, m| sum + m.score as f64),
+            spread: if points.len() < 3 {
+                0.0
+            } else {
+                covariance_eigenvalues(&points)[0].max(0.0).sqrt()
+            },
+        }
     }
 }
 
 /// What [`DenseFeatures::compare`] measures of one transform.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Comparison {
     /// Source points within the radius of a reference point.
     pub pairs: usize,
@@ -218,6 +271,43 @@ pub struct Comparison {
     pub squared_distance: f64,
     /// Sum of the cosine similarities of their features ([`DenseFeatures::agreement`]).
     pub agreement: f64,
+    /// Sum of `planarity · n nᵀ` over the [`SurfaceNormal`]s of the reference points they meet.
+    pub normal_scatter: Matrix3<f64>,
+}
+
+impl Default for Comparison {
+    fn default() -> Self {
+        Self {
+            pairs: 0,
+            squared_distance: 0.0,
+            agreement: 0.0,
+            normal_scatter: Matrix3::zeros(),
+        }
+    }
+}
+
+impl Comparison {
+    /// How firmly the surface met pins the translation down: the least eigenvalue of the mean of
+    /// [`Comparison::normal_scatter`] (0 without pairs; at most 1/3). Near 0 when every normal is
+    /// perpendicular to one direction — one plane laid on another, or a wall along a floor — along which
+    /// a wrong hypothesis can slide.
+    pub fn normal_spread(&self) -> f64 {
+        if self.pairs == 0 {
+            return 0.0;
+        }
+        let e = (self.normal_scatter / self.pairs as f64).symmetric_eigenvalues();
+        e.min().max(0.0)
+    }
+}
+
+/// What [`DenseFeatures::consensus`] measures of one transform.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Consensus {
+    /// Sum of the scores of the explained matches.
+    pub score: f64,
+    /// The least standard deviation of their source points (model units; 0 with fewer than 3): near 0
+    /// when they lie on one plane.
+    pub spread: f64,
 }
 
 /// Relative margin within which two verification scores count as a tie. The features are float32 and pass
@@ -236,20 +326,26 @@ pub struct Verified {
     pub refined: Vec<Rigid>,
     /// The feature agreement of each of `refined`.
     pub agreements: Vec<f64>,
-    /// The score of each of `refined`: its agreement (0 if negative) times its [`DenseFeatures::consensus`].
+    /// The score of each of `refined` ([`verification_score`]).
     pub scores: Vec<f64>,
 }
 
+/// The verification score of a hypothesis: its feature agreement (0 if negative) times its consensus score,
+/// times `√(normal spread × consensus spread)`, how firmly the surface it lays together and the matches it
+/// explains pin the pose down. Agreement alone prefers a wrong hypothesis that lays large look-alike
+/// surfaces together (a floor on a floor), the matches alone the one that explains the most of a repeated
+/// structure; a correct one has both (models/TRAINING-LOG.md, "Verification by agreement and consensus").
+/// Among those that have both, a wrong one often lays planes on planes and explains matches on one plane,
+/// where it can slide; the spreads are near 0 there (models/TRAINING-LOG.md, "Verification by spread").
+pub fn verification_score(comparison: &Comparison, consensus: &Consensus) -> f64 {
+    comparison.agreement.max(0.0) * consensus.score * (comparison.normal_spread() * consensus.spread).sqrt()
+}
+
 /// Choose among `candidates` (best first): every candidate gets [`VERIFY_ICP_ITERATIONS`] of [`icp`] within
-/// `radius`, then the earliest candidate whose score comes within [`AGREEMENT_TIE`] of the largest wins. The
-/// score is the feature [`DenseFeatures::agreement`] at `pair_radius` (0 if negative) times the
-/// [`DenseFeatures::consensus`] of the fine `matches` at `radius`. Agreement alone prefers a wrong
-/// hypothesis that lays large look-alike surfaces together (a floor on a floor), the matches alone the one
-/// that explains the most of a repeated structure; a correct one has both (on the real validation scenes
-/// the product registers 106 pairs against agreement's 103: models/TRAINING-LOG.md, "Verification by
-/// agreement and consensus").
-/// `source`: the source's dense points, the rows of `features`' source features. Returns the winner after
-/// its ICP and every candidate's scores, or None without candidates.
+/// `radius`, then the earliest candidate whose [`verification_score`] comes within [`AGREEMENT_TIE`] of the
+/// largest wins, with [`DenseFeatures::compare`] at `pair_radius` and the [`DenseFeatures::consensus`] of
+/// the fine `matches` at `radius`. `source`: the source's dense points, the rows of `features`' source
+/// features. Returns the winner after its ICP and every candidate's scores, or None without candidates.
 pub fn verify(
     reference: &Surface<'_>,
     source: &[Point],
@@ -264,13 +360,9 @@ pub fn verify(
         .par_iter()
         .map(|c| {
             let t = icp(reference, source, c, radius, VERIFY_ICP_ITERATIONS);
-            let agreement = features.agreement(source, &t, pair_radius);
-            // Disagreeing features earn nothing, however many matches the hypothesis explains.
-            (
-                t,
-                agreement,
-                agreement.max(0.0) * features.consensus(source, matches, &t, radius),
-            )
+            let comparison = features.compare(source, &t, pair_radius);
+            let consensus = features.consensus(source, matches, &t, radius);
+            (t, comparison.agreement, verification_score(&comparison, &consensus))
         })
         .collect();
     let best = refined.iter().map(|r| r.2).fold(f64::NEG_INFINITY, f64::max);
@@ -353,7 +445,7 @@ mod tests {
     fn verification_prefers_the_candidate_whose_features_agree() {
         let (x, y) = room_pair(30_000, 2);
         let index = Surface::new(&x);
-        let features = DenseFeatures::new(&x, &room_features(&x), &room_features(&y), 6);
+        let features = DenseFeatures::new(&x, surface_normals(&x), &room_features(&x), &room_features(&y), 6);
         let matches = true_matches(&x, &y);
         let wrong = rotation([0.0, 0.0, 1.0], 90.0, [0.4, 0.0, 0.0]);
         let near = rotation([0.3, -0.5, 0.8], 4.0, [0.05, -0.03, 0.02]);
@@ -370,13 +462,11 @@ mod tests {
             agreement(&got),
             agreement(&wrong)
         );
-        // Each score is the agreement times the consensus of the matches.
+        // Each score is the verification score of the comparison and the consensus of the matches.
         for (i, t) in verified.refined.iter().enumerate() {
             assert_eq!(verified.agreements[i], agreement(t));
-            assert_eq!(
-                verified.scores[i],
-                agreement(t).max(0.0) * features.consensus(&y, &matches, t, 0.1)
-            );
+            let (comparison, consensus) = (features.compare(&y, t, 0.025), features.consensus(&y, &matches, t, 0.1));
+            assert_eq!(verified.scores[i], verification_score(&comparison, &consensus));
         }
         // The winner comes back after its short ICP; no candidates, no answer.
         assert_eq!(got, icp(&index, &y, &near, 0.1, VERIFY_ICP_ITERATIONS));
@@ -398,7 +488,7 @@ mod tests {
                 .flat_map(|q| [(k * (q[0] + shift)).sin() as f32, (k * (q[0] + shift)).cos() as f32])
                 .collect()
         };
-        let features = DenseFeatures::new(&x, &wave(&x, 0.0), &wave(&y, 0.3), 2);
+        let features = DenseFeatures::new(&x, surface_normals(&x), &wave(&x, 0.0), &wave(&y, 0.3), 2);
         let verified = verify(&index, &y, &features, &matches, &[slid, near], 0.1, 0.025).unwrap();
         assert!(
             verified.agreements[0] > verified.agreements[1],
@@ -406,7 +496,7 @@ mod tests {
             verified.agreements
         );
         assert_eq!(verified.winner, 1, "{:?}", verified.scores);
-        let explained = |t: &Rigid| features.consensus(&y, &matches, t, 0.1) / matches.len() as f64;
+        let explained = |t: &Rigid| features.consensus(&y, &matches, t, 0.1).score / matches.len() as f64;
         assert!(
             explained(&verified.refined[0]) < 0.5,
             "{}",
@@ -422,7 +512,7 @@ mod tests {
     #[test]
     fn consensus_sums_the_scores_of_the_matches_laid_together() {
         let (x, y) = room_pair(30_000, 2);
-        let features = DenseFeatures::new(&x, &vec![1.0; x.len()], &vec![1.0; y.len()], 1);
+        let features = DenseFeatures::new(&x, surface_normals(&x), &vec![1.0; x.len()], &vec![1.0; y.len()], 1);
         let mut matches = true_matches(&x, &y);
         for (i, m) in matches.iter_mut().enumerate() {
             m.score = (i % 3) as f32 * 0.5;
@@ -434,19 +524,19 @@ mod tests {
             .map(|m| m.score as f64)
             .sum();
         assert!(inside > 0.0);
-        assert_eq!(features.consensus(&y, &matches, &t, 0.1), inside);
+        assert_eq!(features.consensus(&y, &matches, &t, 0.1).score, inside);
         // Moved far away, nothing is explained.
         let away = Rigid {
             r: nalgebra::Matrix3::identity(),
             t: nalgebra::Vector3::new(10.0, 0.0, 0.0),
         };
-        assert_eq!(features.consensus(&y, &matches, &away, 0.1), 0.0);
+        assert_eq!(features.consensus(&y, &matches, &away, 0.1), Consensus::default());
     }
 
     #[test]
     fn agreement_of_identical_features_counts_the_overlapping_points() {
         let (x, y) = room_pair(30_000, 2);
-        let features = DenseFeatures::new(&x, &vec![2.0; x.len()], &vec![-3.0; y.len()], 1);
+        let features = DenseFeatures::new(&x, surface_normals(&x), &vec![2.0; x.len()], &vec![-3.0; y.len()], 1);
         let t = Rigid::identity();
         let count = pairs_within(&KnnIndex::new(&x), &y, &t, 0.025, &mut vec![None; y.len()])
             .1
@@ -454,5 +544,65 @@ mod tests {
         assert!(count > 1000, "{count}");
         // Unit length makes every feature ±1: each overlapping point adds −1.
         assert_eq!(features.agreement(&y, &t, 0.025), -(count as f64));
+    }
+
+    /// Points on a grid of `side` × `side` in the plane spanned by `u` and `v` through `origin`.
+    fn plane(origin: [f64; 3], u: [f64; 3], v: [f64; 3], side: usize, step: f64) -> Vec<Point> {
+        (0..side * side)
+            .map(|k| {
+                let (a, b) = ((k % side) as f64 * step, (k / side) as f64 * step);
+                [0, 1, 2].map(|i| origin[i] + a * u[i] + b * v[i])
+            })
+            .collect()
+    }
+
+    #[test]
+    fn spreads_are_near_zero_on_one_plane_and_not_in_a_corner() {
+        let floor = plane([0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], 40, 0.025);
+        let corner: Vec<Point> = [
+            floor.clone(),
+            plane([0.0; 3], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], 40, 0.025),
+            plane([0.0; 3], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], 40, 0.025),
+        ]
+        .concat();
+        let spreads = |p: &[Point]| {
+            let features = DenseFeatures::new(p, surface_normals(p), &vec![1.0; p.len()], &vec![1.0; p.len()], 1);
+            let matches: Vec<FineMatch> = (0..p.len())
+                .map(|i| FineMatch {
+                    ref_idx: i,
+                    src_idx: i,
+                    score: 1.0,
+                    pair: 0,
+                })
+                .collect();
+            let t = Rigid::identity();
+            let (comparison, consensus) = (features.compare(p, &t, 0.01), features.consensus(p, &matches, &t, 0.01));
+            assert_eq!((comparison.pairs, consensus.score), (p.len(), p.len() as f64));
+            (comparison.normal_spread(), consensus.spread)
+        };
+        // A floor pins no motion within it: both spreads vanish, and so does the score.
+        let (normal, matched) = spreads(&floor);
+        assert!(normal < 1e-12 && matched < 1e-12, "{normal} {matched}");
+        // Three perpendicular planes pin every translation: a third of the normals' scatter each way.
+        let (normal, matched) = spreads(&corner);
+        assert!(normal > 0.3 && normal <= 1.0 / 3.0 + 1e-12, "{normal}");
+        assert!(matched > 0.1, "{matched}");
+    }
+
+    #[test]
+    fn planarity_is_one_on_a_plane_and_near_zero_on_a_line() {
+        let floor = plane([0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], 20, 0.025);
+        for n in surface_normals(&floor) {
+            assert!(n.planarity > 1.0 - 1e-9 && n.normal.z.abs() > 1.0 - 1e-9, "{n:?}");
+        }
+        // A thin rod: the two least axes are about equal, so its normal means nothing.
+        let rod: Vec<Point> = (0..200)
+            .map(|k| {
+                let a = k as f64 * 0.7;
+                [k as f64 * 0.01, 1e-3 * a.cos(), 1e-3 * a.sin()]
+            })
+            .collect();
+        let middle = surface_normals(&rod)[100];
+        assert!(middle.planarity < 0.2, "{middle:?}");
     }
 }

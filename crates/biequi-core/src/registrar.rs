@@ -7,13 +7,12 @@ use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
 
 use crate::confidence::{measure, ConfidenceModel, Evidence, Signals, Verdict};
-use nalgebra::Vector3;
 
 use crate::error::{Cloud, Degeneracy, Error, Result, WeightsError};
 use crate::geometry::{cap, centroid, covariance_eigenvalues, subsample_level, visit_order, Point, Rigid};
 use crate::lgr::is_inlier;
 use crate::model::{join_timed, EncodedCloud, Model, RunParams, Timings, Trace};
-use crate::refine::{icp, point_normals, verify, DenseFeatures, Surface};
+use crate::refine::{icp, surface_normals, verify, DenseFeatures, Surface, SurfaceNormal};
 use crate::voxel::{pair_radius, robust_radius, voxel_for_radius};
 use crate::weights::ModelWeights;
 use crate::{ModelConfig, PointCloud};
@@ -28,9 +27,9 @@ pub const TRAINING_POINT_LIMIT: usize = 6000;
 pub const REFINE_ITERATIONS: usize = 30;
 
 /// The default of [`RegisterOptions::verify_hypotheses`]. On every validation set (real and synthetic) the
-/// verification score chooses correctly on 7 pairs more from the best 16 than from the best 8 (mostly in low
-/// overlap, where the correct hypothesis often ranks low), and on no more from 32 or 64 (models/TRAINING-LOG.md,
-/// "Verification by agreement and consensus").
+/// verification score chooses correctly on 11 pairs more from the best 16 than from the best 8 (mostly in low
+/// overlap, where the correct hypothesis often ranks low; models/TRAINING-LOG.md, "Verification by spread"), and
+/// the score before it on no more from 32 or 64 ("Verification by agreement and consensus").
 pub const VERIFY_HYPOTHESES: usize = 16;
 
 /// The default of [`RegisterOptions::second_look`]: below this confidence the engine registers the pair
@@ -733,8 +732,10 @@ impl Registrar {
         let dl = cfg.dense_level;
         // Source: its dense level (a third of the points); reference: every point the model saw.
         let dense = &y.encoded.pyramid.points[dl];
+        let normals = x.normals();
         let features = DenseFeatures::new(
             &x.encoded.pyramid.points[dl],
+            x.encoded.pyramid.indices[dl].iter().map(|&k| normals[k]).collect(),
             &x.encoded.fine_features,
             &y.encoded.fine_features,
             cfg.fine_dim(),
@@ -743,7 +744,7 @@ impl Registrar {
         let t_model = match opts.refine_iterations.unwrap_or(REFINE_ITERATIONS) {
             0 => lgr.transform,
             n => {
-                let surface = Surface::with_normals(&x.frame.points, x.normals().clone());
+                let surface = Surface::with_normals(&x.frame.points, normals.iter().map(|n| n.normal).collect());
                 let m = opts
                     .verify_hypotheses
                     .unwrap_or(VERIFY_HYPOTHESES)
@@ -849,8 +850,9 @@ pub struct PreparedCloud {
     spaced: Arc<Spaced>,
     /// The cloud at the second look's cap, made the first time a registration needs it.
     second_look: OnceLock<Option<Box<PreparedCloud>>>,
-    /// ICP normals, made the first time the cloud is a reference (at once by [`Registrar::prepare_with`]).
-    normals: OnceLock<Vec<Vector3<f64>>>,
+    /// Normals for ICP and verification, made the first time the cloud is a reference (at once by
+    /// [`Registrar::prepare_with`]).
+    normals: OnceLock<Vec<SurfaceNormal>>,
     /// The [`Registrar::id`] that made it.
     model_id: u64,
     voxel_size: f64,
@@ -880,8 +882,8 @@ impl PreparedCloud {
         &self.timings
     }
 
-    fn normals(&self) -> &Vec<Vector3<f64>> {
-        self.normals.get_or_init(|| point_normals(&self.frame.points))
+    fn normals(&self) -> &Vec<SurfaceNormal> {
+        self.normals.get_or_init(|| surface_normals(&self.frame.points))
     }
 }
 

@@ -165,8 +165,8 @@ class Registrar:
         refine_iterations: iterations of the final ICP refinement (``0``: the model's transform as it is,
             no verification either; ``None``: ``REFINE_ITERATIONS`` = 30).
         verify_hypotheses: how many of the model's best hypotheses to verify, after a short ICP each, by
-            how well the model's features agree where they overlap and how many of its matches each
-            explains, before the final ICP (``0`` or ``1``: the model's winner; ``None``:
+            how well the model's features agree where they overlap, how many of its matches each
+            explains and how firmly those pin the pose down, before the final ICP (``0`` or ``1``: the model's winner; ``None``:
             ``VERIFY_HYPOTHESES`` = 16).
         second_look: below this confidence, register the pair again with the clouds thinned to 1.5×
             ``max_points`` and keep the more confident answer (``0``: never; ``None``:
