@@ -84,16 +84,13 @@ pub fn surface_normals(points: &[Point]) -> Vec<SurfaceNormal> {
                 m + d * d.transpose()
             });
             let eig = cov.symmetric_eigen();
-            let least = eig.eigenvalues.imin();
-            let second = (0..3)
-                .filter(|&k| k != least)
-                .map(|k| eig.eigenvalues[k])
-                .fold(f64::INFINITY, f64::min);
-            let l1 = eig.eigenvalues[least].max(0.0);
+            let mut ev = [eig.eigenvalues[0], eig.eigenvalues[1], eig.eigenvalues[2]];
+            ev.sort_by(f64::total_cmp);
+            let (l1, l2) = (ev[0].max(0.0), ev[1]);
             SurfaceNormal {
-                normal: eig.eigenvectors.column(least).into_owned(),
-                planarity: if second > 0.0 {
-                    ((second - l1) / second).clamp(0.0, 1.0)
+                normal: eig.eigenvectors.column(eig.eigenvalues.imin()).into_owned(),
+                planarity: if l2 > 0.0 {
+                    ((l2 - l1) / l2).clamp(0.0, 1.0)
                 } else {
                     0.0
                 },
@@ -246,13 +243,16 @@ impl<'a> DenseFeatures<'a> {
     /// LGR inlier test.
     pub fn consensus(&self, source: &[Point], matches: &[FineMatch], t: &Rigid, radius: f64) -> Consensus {
         let reference = self.reference.support();
-        let explained: Vec<&FineMatch> = matches
+        let (mut score, mut points) = (0.0, Vec::new());
+        for m in matches
             .iter()
             .filter(|m| is_inlier(t, &reference[m.ref_idx], &source[m.src_idx], radius))
-            .collect();
-        let points: Vec<Point> = explained.iter().map(|m| source[m.src_idx]).collect();
+        {
+            score += m.score as f64;
+            points.push(source[m.src_idx]);
+        }
         Consensus {
-            score: explained.iter().fold(0.0, |sum, m| sum + m.score as f64),
+            score,
             spread: if points.len() < 3 {
                 0.0
             } else {
@@ -263,7 +263,7 @@ impl<'a> DenseFeatures<'a> {
 }
 
 /// What [`DenseFeatures::compare`] measures of one transform.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Comparison {
     /// Source points within the radius of a reference point.
     pub pairs: usize,
@@ -273,17 +273,6 @@ pub struct Comparison {
     pub agreement: f64,
     /// Sum of `planarity · n nᵀ` over the [`SurfaceNormal`]s of the reference points they meet.
     pub normal_scatter: Matrix3<f64>,
-}
-
-impl Default for Comparison {
-    fn default() -> Self {
-        Self {
-            pairs: 0,
-            squared_distance: 0.0,
-            agreement: 0.0,
-            normal_scatter: Matrix3::zeros(),
-        }
-    }
 }
 
 impl Comparison {

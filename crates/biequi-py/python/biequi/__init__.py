@@ -166,8 +166,8 @@ class Registrar:
             no verification either; ``None``: ``REFINE_ITERATIONS`` = 30).
         verify_hypotheses: how many of the model's best hypotheses to verify, after a short ICP each, by
             how well the model's features agree where they overlap, how many of its matches each
-            explains and how firmly those pin the pose down, before the final ICP (``0`` or ``1``: the model's winner; ``None``:
-            ``VERIFY_HYPOTHESES`` = 16).
+            explains and how firmly those pin the pose down, before the final ICP (``0`` or ``1``: the
+            model's winner; ``None``: ``VERIFY_HYPOTHESES`` = 16).
         second_look: below this confidence, register the pair again with the clouds thinned to 1.5×
             ``max_points`` and keep the more confident answer (``0``: never; ``None``:
             ``SECOND_LOOK_BELOW`` = 0.3). Needs the weight file's confidence model.
