@@ -7,11 +7,12 @@
 
 `collect` runs `biequi eval --csv` (the release binary, honouring CARGO_TARGET_DIR) on:
   - fit: synthetic pairs of the val seed range past the scenes anything else scores (`--seed 100`:
-    never trained on, never chosen by), 3DMatch- and 3DLoMatch-like, primitives and, with ../shared/assets,
-    meshes; plus pairs that do not overlap at all: fragments of different scenes, and fragments of one scene
-    that the ground truth lays apart (no source point within 3.75 cm).
-  - test: the synthetic test splits of scripts/eval-model (synth-test-6, synth-test-12-mesh) and their
-    non-overlapping pairs, built the same way.
+    never trained on, never chosen by), 3DMatch- and 3DLoMatch-like, primitive scenes only (fitted on mesh
+    scenes too, the model came out underconfident on real scans: models/TRAINING-LOG.md, "Confidence refit");
+    plus pairs that do not overlap at all: fragments of different scenes, and fragments of one scene that the
+    ground truth lays apart (no source point within 3.75 cm).
+  - test: the synthetic test splits of scripts/eval-model (synth-test-6 and, with ../shared/assets and without
+    --no-meshes, synth-test-12-mesh) and their non-overlapping pairs, built the same way.
   - real (checks only, never fitted on): ../shared/data/3dmatch-val (both benchmarks) and its
     non-overlapping pairs (fragments of different scenes, redkitchen's included; same-scene pairs with zero
     overlap by the chained ground truth).
@@ -50,12 +51,13 @@ REGISTERED, NO_OVERLAP = 0.5, 0.2
 BINS = 10
 
 # (signal, transform) inputs of the model; names as in biequi_core::Signals::NAMES. One of each kind: consensus
-# (count and ratio of inliers), the margin over the best rival hypothesis, and feature agreement. On the
-# fitting set the others (overlap, residual, LGR margin) add little beside them and cost calibration on real scans.
+# (count and ratio of inliers), the margin of the verification's score over the best rival's, and feature
+# agreement. On the fitting set the others (overlap, residual, LGR margin) add little beside them and cost
+# calibration on real scans.
 FEATURES = [
     ("inlier_count", "log1p"),
     ("inlier_ratio", "identity"),
-    ("verify_runner_up", "identity"),
+    ("score_runner_up", "identity"),
     ("agreement", "identity"),
 ]
 
@@ -201,9 +203,7 @@ def collect(a):
     real = SHARED / "data" / "3dmatch-val"
     # Generated when their turn comes, so that the fitting set is scored first.
     groups = {
-        "fit": lambda: [synth(HOME / "data" / f"confidence-fit-{a.fit_scenes}", "val", 100, a.fit_scenes, None)]
-        + ([synth(HOME / "data" / f"confidence-fit-{a.fit_scenes}-mesh", "val", 200, a.fit_scenes, assets)]
-           if assets else []),
+        "fit": lambda: [synth(HOME / "data" / f"confidence-fit-{a.fit_scenes}", "val", 100, a.fit_scenes, None)],
         "real": lambda: [real] if real.exists() and not a.synthetic_only else [],
         "test": lambda: [synth(HOME / "data" / "synth-test-6", "test", 0, 6, None)]
         + ([synth(HOME / "data" / "synth-test-12-mesh", "test", 0, 12, assets)] if assets else []),
@@ -432,11 +432,11 @@ def main():
     c = sub.add_parser("collect")
     c.add_argument("--threads", type=int, default=2)
     c.add_argument("--weights", help="weight file to register with (default: the model embedded in the binary)")
-    c.add_argument("--fit-scenes", type=int, default=6)
+    c.add_argument("--fit-scenes", type=int, default=24)
     c.add_argument("--synthetic-only", action="store_true")
-    c.add_argument("--no-meshes", action="store_true", help="primitive scenes only (faster)")
+    c.add_argument("--no-meshes", action="store_true", help="no mesh test split (faster)")
     c.add_argument("--non-overlapping", type=json.loads,
-                   default={"fit": 100, "test": 100, "real": 500}, help="pairs per group (JSON)")
+                   default={"fit": 300, "test": 100, "real": 500}, help="pairs per group (JSON)")
     f = sub.add_parser("fit")
     f.add_argument("weights")
     f.add_argument("--out")

@@ -56,13 +56,16 @@ pub struct Signals {
     /// Feature agreement of the best verified hypothesis that is [`distinct`] from the verification's
     /// winner, over the winner's (0 when there is none or verification was off).
     pub verify_runner_up: f64,
+    /// The same for the verification's score ([`crate::refine::verification_score`]), the quantity the
+    /// verification chooses by.
+    pub score_runner_up: f64,
     /// Superpoints of the smaller of the two clouds.
     pub superpoints: usize,
 }
 
 impl Signals {
     /// The names [`Signals::get`] knows, as in the model JSON.
-    pub const NAMES: [&'static str; 10] = [
+    pub const NAMES: [&'static str; 11] = [
         "correspondences",
         "inlier_count",
         "inlier_ratio",
@@ -72,6 +75,7 @@ impl Signals {
         "agreement",
         "agreement_share",
         "verify_runner_up",
+        "score_runner_up",
         "superpoints",
     ];
 
@@ -87,6 +91,7 @@ impl Signals {
             "agreement" => self.agreement,
             "agreement_share" => self.agreement_share,
             "verify_runner_up" => self.verify_runner_up,
+            "score_runner_up" => self.score_runner_up,
             "superpoints" => self.superpoints as f64,
             _ => return None,
         })
@@ -166,15 +171,17 @@ pub fn measure(e: &Evidence<'_>) -> Signals {
         e.dense_source,
         e.acceptance_radius,
     );
-    let verify_runner_up = e.verified.map_or(0.0, |v| {
-        runner_up(
-            &v.transform,
-            v.agreements[v.winner],
-            v.refined.iter().copied().zip(v.agreements.iter().copied()),
-            e.dense_source,
-            e.acceptance_radius,
-        )
-    });
+    let verified_runner_up = |scores: fn(&Verified) -> &[f64]| {
+        e.verified.map_or(0.0, |v| {
+            runner_up(
+                &v.transform,
+                scores(v)[v.winner],
+                v.refined.iter().copied().zip(scores(v).iter().copied()),
+                e.dense_source,
+                e.acceptance_radius,
+            )
+        })
+    };
     Signals {
         correspondences: e.correspondences,
         inlier_count: e.inlier_count,
@@ -184,7 +191,8 @@ pub fn measure(e: &Evidence<'_>) -> Signals {
         residual: (near.squared_distance / near.pairs.max(1) as f64).sqrt() / e.acceptance_radius,
         agreement: close.agreement / close.pairs.max(1) as f64,
         agreement_share: close.agreement / n,
-        verify_runner_up,
+        verify_runner_up: verified_runner_up(|v| &v.agreements),
+        score_runner_up: verified_runner_up(|v| &v.scores),
         superpoints: e.superpoints[0].min(e.superpoints[1]),
     }
 }
