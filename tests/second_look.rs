@@ -1,11 +1,15 @@
-//! `RegisterOptions::second_look`: below the threshold the answer is the more confident of the plain
-//! registrations at `max_points` and at `SECOND_LOOK_POINTS`× it, bitwise, for raw and prepared clouds;
-//! at or above it, and without a confidence model, the plain registration.
+//! `RegisterOptions::second_look`: below the threshold the answer is the plain registration at
+//! `SECOND_LOOK_POINTS`× `max_points` if it is more confident by `SECOND_LOOK_MARGIN`, else the one at
+//! `max_points`, bitwise, for raw and prepared clouds; at or above it, and without a confidence model, the
+//! plain registration.
 
 mod common;
 
 use biequi::synthetic::room_pair;
-use biequi::{Cloud, Error, ModelConfig, ModelWeights, RegisterOptions, Registrar, Registration, SECOND_LOOK_POINTS};
+use biequi::{
+    Cloud, Error, ModelConfig, ModelWeights, RegisterOptions, Registrar, Registration, SECOND_LOOK_MARGIN,
+    SECOND_LOOK_POINTS,
+};
 
 /// The result without its timings, which differ from run to run.
 fn untimed(r: Result<Registration, Error>) -> Registration {
@@ -27,7 +31,7 @@ fn a_second_look_keeps_the_more_confident_of_two_plain_registrations() {
         let second = untimed(reg.register_with(&x, &y, &once.clone().with_max_points(denser)));
         assert_eq!((first.looks, first.max_points, second.max_points), (1, cap, denser));
         let p = first.confidence.expect("the weights carry a confidence model");
-        let mut expected = if second.confidence > first.confidence {
+        let mut expected = if second.confidence.unwrap() > p + SECOND_LOOK_MARGIN {
             chosen[1] += 1;
             second.clone()
         } else {

@@ -86,7 +86,7 @@ pub struct ModelArgs {
     #[arg(long, value_name = "N", default_value_t = biequi_core::VERIFY_HYPOTHESES)]
     pub verify_hypotheses: usize,
     /// Below this confidence, register the pair again with the clouds thinned to 1.5× --max-points and
-    /// keep the more confident answer (0: never; needs the weight file's confidence model).
+    /// keep that answer if more confident by over 0.01 (0: never; needs the weight file's confidence model).
     #[arg(long, value_name = "P", default_value_t = biequi_core::SECOND_LOOK_BELOW)]
     pub second_look: f64,
     /// Worker threads (default: all cores). Results do not depend on it.

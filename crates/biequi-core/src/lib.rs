@@ -63,6 +63,6 @@ pub use model::{EncodedCloud, Model, Timings, Trace};
 pub use nalgebra;
 pub use registrar::{
     CloudInput, Correspondence, PreparedCloud, RegisterOptions, Registrar, Registration, REFINE_ITERATIONS,
-    SECOND_LOOK_BELOW, SECOND_LOOK_POINTS, TRAINING_POINT_LIMIT, VERIFY_HYPOTHESES,
+    SECOND_LOOK_BELOW, SECOND_LOOK_MARGIN, SECOND_LOOK_POINTS, TRAINING_POINT_LIMIT, VERIFY_HYPOTHESES,
 };
 pub use weights::{ModelWeights, SplitMix64};

@@ -33,13 +33,19 @@ pub const REFINE_ITERATIONS: usize = 30;
 pub const VERIFY_HYPOTHESES: usize = 16;
 
 /// The default of [`RegisterOptions::second_look`]: below this confidence the engine registers the pair
-/// again at a denser cap and keeps the more confident answer. On the real validation scenes a second look
-/// at 0.3 runs on 11 % of the 3DMatch and 46 % of the 3DLoMatch pairs (models/TRAINING-LOG.md, "Second look").
+/// again at a denser cap and keeps the clearly more confident answer. On the real validation scenes a second
+/// look at 0.3 runs on 11 % of the 3DMatch and 51 % of the 3DLoMatch pairs (models/TRAINING-LOG.md, "Second
+/// look", "Confidence refit").
 pub const SECOND_LOOK_BELOW: f64 = 0.3;
 
 /// The second look's thinning cap, as a multiple of [`RegisterOptions::max_points`]: a denser input gives
 /// the model other superpoints and other matches, and on the pairs the first look gets wrong, often right ones.
 pub const SECOND_LOOK_POINTS: f64 = 1.5;
+
+/// How much more confident the second look's answer must be to replace the first. Two answers about as
+/// confident are ones the engine cannot tell apart, and a choice between them by a hair's breadth would turn
+/// with the poses wherever the denser look's own signals do (models/TRAINING-LOG.md, "Confidence refit").
+pub const SECOND_LOOK_MARGIN: f64 = 0.01;
 
 /// Options of one registration. Every field defaults to `None`, meaning "use the model's value".
 ///
@@ -82,8 +88,8 @@ pub struct RegisterOptions {
     /// [`VERIFY_HYPOTHESES`]. `Some(0)` or `Some(1)`: the local-to-global winner.
     pub verify_hypotheses: Option<usize>,
     /// When the confidence is below this, register again with the inputs thinned to
-    /// [`SECOND_LOOK_POINTS`]× `max_points` and keep the more confident of the two answers
-    /// ([`Registration::looks`] says whether it ran). `None` (default): [`SECOND_LOOK_BELOW`]. `Some(0.0)`:
+    /// [`SECOND_LOOK_POINTS`]× `max_points` and keep that answer if it is more confident by more than
+    /// [`SECOND_LOOK_MARGIN`] ([`Registration::looks`] says whether it ran). `None` (default): [`SECOND_LOOK_BELOW`]. `Some(0.0)`:
     /// never. Needs the weight file's confidence model and thinning (`max_points` not 0). The choice compares
     /// pose-invariant confidences, so it moves with the inputs like every stage.
     pub second_look: Option<f64>,
@@ -672,7 +678,12 @@ impl Registrar {
             // that density) leaves the first answer.
             if let (Some(dx), Some(dy)) = (dx, dy) {
                 if let Ok(second) = self.look(dx, dy, &denser, opts, traced, &mut timings) {
-                    if second.0.confidence > best.0.confidence {
+                    let clearly_better = second
+                        .0
+                        .confidence
+                        .zip(best.0.confidence)
+                        .is_some_and(|(s, f)| s > f + SECOND_LOOK_MARGIN);
+                    if clearly_better {
                         best = second;
                     }
                 }

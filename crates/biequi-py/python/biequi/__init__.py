@@ -169,7 +169,7 @@ class Registrar:
             explains and how firmly those pin the pose down, before the final ICP (``0`` or ``1``: the
             model's winner; ``None``: ``VERIFY_HYPOTHESES`` = 16).
         second_look: below this confidence, register the pair again with the clouds thinned to 1.5×
-            ``max_points`` and keep the more confident answer (``0``: never; ``None``:
+            ``max_points`` and keep that answer if it is more confident by more than 0.01 (``0``: never; ``None``:
             ``SECOND_LOOK_BELOW`` = 0.3). Needs the weight file's confidence model.
         num_correspondences, sinkhorn_iterations, acceptance_radius: override the model's values
             (``acceptance_radius`` in your units).
