@@ -89,9 +89,10 @@ pub struct RegisterOptions {
     pub verify_hypotheses: Option<usize>,
     /// When the confidence is below this, register again with the inputs thinned to
     /// [`SECOND_LOOK_POINTS`]× `max_points` and keep that answer if it is more confident by more than
-    /// [`SECOND_LOOK_MARGIN`] ([`Registration::looks`] says whether it ran). `None` (default): [`SECOND_LOOK_BELOW`]. `Some(0.0)`:
-    /// never. Needs the weight file's confidence model and thinning (`max_points` not 0). The choice compares
-    /// pose-invariant confidences, so it moves with the inputs like every stage.
+    /// [`SECOND_LOOK_MARGIN`] ([`Registration::looks`] says whether it ran). `None` (default):
+    /// [`SECOND_LOOK_BELOW`]. `Some(0.0)`: never. Needs the weight file's confidence model and thinning
+    /// (`max_points` not 0). The choice compares pose-invariant confidences, so it moves with the inputs like
+    /// every stage.
     pub second_look: Option<f64>,
     /// Worker threads. `None` (default): the current rayon pool (the global pool unless called inside
     /// `ThreadPool::install`). `Some(n)`: the registrar's pool of n threads, built on first use and kept
