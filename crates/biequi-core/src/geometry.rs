@@ -130,15 +130,15 @@ struct RadiusGrid {
 }
 
 impl RadiusGrid {
-    fn new(p: &[Point], candidates: &[usize], r: f64) -> Self {
+    /// The grid of `pts` (the candidates' points, in visit order).
+    fn new(pts: &[Point], r: f64) -> Self {
         // Bounding box of the finite coordinates. A point with a non-finite coordinate is at a non-finite
         // distance from every point, so it neither blocks nor is blocked; any cell will do for it.
-        let (lo, hi) = candidates
+        let (lo, hi) = pts
             .par_iter()
-            .map(|&i| p[i])
             .fold(
                 || ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
-                |(mut lo, mut hi), q| {
+                |(mut lo, mut hi), &q| {
                     for k in 0..3 {
                         if q[k].is_finite() {
                             lo[k] = lo[k].min(q[k]);
@@ -188,13 +188,13 @@ impl RadiusGrid {
             let at = |k: usize| (c[k].clamp(c_lo[k], c_hi[k]) - c_lo[k] + 1) as u64;
             at(0) + dims[0] * (at(1) + dims[1] * at(2))
         };
-        let mut keyed: Vec<u128> = candidates
+        let mut keyed: Vec<u128> = pts
             .par_iter()
             .enumerate()
-            .map(|(pos, &i)| (u128::from(linear(&p[i])) << 64) | pos as u128)
+            .map(|(pos, q)| (u128::from(linear(q)) << 64) | pos as u128)
             .collect();
         keyed.par_sort_unstable();
-        let mut cell = vec![0u32; candidates.len()];
+        let mut cell = vec![0u32; pts.len()];
         let mut cell_key: Vec<u64> = Vec::new();
         for &e in &keyed {
             let key = (e >> 64) as u64;
@@ -253,15 +253,28 @@ pub fn subsample_level(p: &[Point], candidates: &[usize], r: f64) -> Vec<usize> 
         return Vec::new();
     }
     let r2 = tie_key(r * r);
-    let grid = RadiusGrid::new(p, candidates, r);
+    // One gather into visit order: the grid build and the greedy visit then read the points in sequence
+    // (on a 3M-point cloud the three scattered reads of `p` were most of the round's time).
+    let pts: Vec<Point> = candidates.par_iter().map(|&i| p[i]).collect();
+    let grid = RadiusGrid::new(&pts, r);
     const NONE: u32 = u32::MAX;
     // Kept points per cell as linked lists: the most recent kept point of each cell, and the one before.
     let mut head = vec![NONE; grid.row_len.len() / 9];
     let mut previous: Vec<u32> = Vec::new();
     let mut kept_points: Vec<Point> = Vec::new();
     let mut kept = Vec::new();
-    for (pos, &i) in candidates.iter().enumerate() {
-        let q = &p[i];
+    for (pos, (q, &i)) in pts.iter().zip(candidates).enumerate() {
+        // Consecutive candidates lie far apart (visit order is by distance from the centroid), so every
+        // visit misses the cache: fetch a later candidate's neighbour rows, then their cells' heads.
+        if let Some(&later) = grid.cell.get(pos + 2 * PREFETCH_AHEAD) {
+            prefetch(&grid.row_start, later as usize * 9);
+            prefetch(&grid.row_len, later as usize * 9);
+        }
+        if let Some(&later) = grid.cell.get(pos + PREFETCH_AHEAD) {
+            for row in later as usize * 9..later as usize * 9 + 9 {
+                prefetch(&head, grid.row_start[row] as usize);
+            }
+        }
         let c = grid.cell[pos] as usize;
         let blocked = (c * 9..c * 9 + 9).any(|row| {
             let start = grid.row_start[row] as usize;
@@ -284,6 +297,22 @@ pub fn subsample_level(p: &[Point], candidates: &[usize], r: f64) -> Vec<usize> 
         }
     }
     kept
+}
+
+/// How many candidates ahead [`subsample_level`] fetches the cells it will test.
+const PREFETCH_AHEAD: usize = 8;
+
+/// A hint to fetch `v[i]` into the cache (none where `i` is out of range or off x86-64).
+#[inline(always)]
+fn prefetch<T>(v: &[T], i: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(x) = v.get(i) {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        // SAFETY: SSE is part of the x86-64 baseline; a prefetch only hints and never faults.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>((x as *const T).cast()) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (v, i);
 }
 
 /// Growth of the thinning radius per round of [`thin`].
