@@ -45,7 +45,12 @@ fn benches(c: &mut Criterion) {
     let bx = pool.install(|| model.backbone.forward(&xc, &pyr));
     let by = pool.install(|| model.backbone.forward(&yc, &pyr_y));
     let (sx, sy) = (&pyr.points[l], &pyr_y.points[l]);
-    let (fx, fy, _) = pool.install(|| model.transformer.forward(sx, sy, &bx.encoder[l], &by.encoder[l], None));
+    let (gx, gy) = pool.install(|| (model.transformer.geo.forward(sx), model.transformer.geo.forward(sy)));
+    let (fx, fy) = pool.install(|| {
+        model
+            .transformer
+            .forward(&gx, &gy, &bx.encoder[l], &by.encoder[l], None)
+    });
     let (nx, ny) = (sx.len(), sy.len());
     let z: Vec<f32> = (0..64 * 64).map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0).collect();
     g.bench_function("subsample", |b| {
@@ -64,7 +69,13 @@ fn benches(c: &mut Criterion) {
         b.iter(|| pool.install(|| model.transformer.geo.forward(sx)))
     });
     g.bench_function("transformer", |b| {
-        b.iter(|| pool.install(|| model.transformer.forward(sx, sy, &bx.encoder[l], &by.encoder[l], None)))
+        b.iter(|| {
+            pool.install(|| {
+                model
+                    .transformer
+                    .forward(&gx, &gy, &bx.encoder[l], &by.encoder[l], None)
+            })
+        })
     });
     g.bench_function("coarse_matching", |b| {
         b.iter(|| pool.install(|| coarse_matching(&fx, &fy, nx, ny, cfg.d_model, cfg.num_correspondences)))

@@ -144,11 +144,7 @@ fn parity_with_reference_golden_vectors() {
             }
         }
         ck.exact(&format!("{name}.patches"), &pat);
-        ck.close(
-            &format!("{name}.geo_embedding"),
-            &f32s(&trace.transformer.geo[c]),
-            FEAT_TOL,
-        );
+        ck.close(&format!("{name}.geo_embedding"), &f32s(&ct.geo), FEAT_TOL);
         for (b, blk) in trace.transformer.blocks.iter().enumerate() {
             ck.close(&format!("{name}.block{b}.scalars"), &f32s(&blk[c].s), FEAT_TOL);
             ck.close(

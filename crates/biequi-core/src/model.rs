@@ -36,8 +36,9 @@ pub struct RunParams {
     pub acceptance_radius: f64,
 }
 
-/// The stages of one cloud that need no other cloud: levels and neighbourhoods, backbone, fine features
-/// and patches ([`Model::encode`]; a [`crate::PreparedCloud`] keeps them).
+/// The stages of one cloud that need no other cloud: levels and neighbourhoods, backbone, fine features,
+/// patches and the superpoints' geometric embedding ([`Model::encode`]; a [`crate::PreparedCloud`] keeps
+/// them).
 #[derive(Debug, Clone)]
 pub struct EncodedCloud {
     /// Levels and neighbourhoods.
@@ -48,6 +49,9 @@ pub struct EncodedCloud {
     pub fine_features: Vec<f32>,
     /// Patches: dense positions per superpoint.
     pub patches: Vec<Vec<usize>>,
+    /// `(N_s, N_s, d_g)`: the geometric structure embedding of the superpoints (§5.2). The largest part of
+    /// a big cloud's encoding (1,343 superpoints: 460 MB), and of its pair stages' time when not kept.
+    pub geo: Vec<f32>,
 }
 
 /// Everything one cloud went through.
@@ -63,6 +67,8 @@ pub struct CloudTrace {
     pub coarse_features: Vec<f32>,
     /// Patches: dense positions per superpoint.
     pub patches: Vec<Vec<usize>>,
+    /// `(N_s, N_s, d_g)` geometric embedding.
+    pub geo: Vec<f32>,
 }
 
 /// Wall-clock seconds per stage (both clouds together); the stages add up to `total` less the
@@ -78,7 +84,7 @@ pub struct Timings {
     pub knn: f64,
     /// Encoder + decoder.
     pub backbone: f64,
-    /// Geometric structure embedding.
+    /// Geometric structure embedding (one cloud's stage: a prepared cloud has it).
     pub geo_embedding: f64,
     /// Transformer blocks and projections.
     pub transformer: f64,
@@ -97,13 +103,14 @@ pub struct Timings {
 }
 
 impl Timings {
-    /// The stages one cloud goes through alone (prepare to patches).
-    fn per_cloud(&mut self) -> [&mut f64; 5] {
+    /// The stages one cloud goes through alone (prepare to patches, and the geometric embedding).
+    fn per_cloud(&mut self) -> [&mut f64; 6] {
         [
             &mut self.prepare,
             &mut self.subsample,
             &mut self.knn,
             &mut self.backbone,
+            &mut self.geo_embedding,
             &mut self.patches,
         ]
     }
@@ -155,7 +162,7 @@ struct PairTrace {
 pub struct Trace {
     /// Reference and source.
     pub clouds: [CloudTrace; 2],
-    /// Geometric embeddings and per-block features.
+    /// Per-block features.
     pub transformer: TransformerTrace,
     /// Coarse pairs.
     pub coarse: Vec<CoarseMatch>,
@@ -198,8 +205,8 @@ impl Model {
     }
 
     /// The stages of the forward pass that see one cloud only, on `p` in model units (centred, scaled):
-    /// pyramid ([`Error::TooFewPoints`] when a level is too small), backbone, fine features and patches.
-    /// Adds their seconds to `timings`.
+    /// pyramid ([`Error::TooFewPoints`] when a level is too small), backbone, fine features, patches and
+    /// the geometric embedding. Adds their seconds to `timings`.
     pub fn encode(&self, p: &[Point], cloud: Cloud, timings: &mut Timings) -> Result<EncodedCloud> {
         let cfg = &self.config;
         let t = Instant::now();
@@ -217,11 +224,15 @@ impl Model {
         let fine_features = self.fine.features(backbone.dense(cfg));
         let patches = patches(&pyramid.points[dl], &pyramid.points[l], cfg.patch_size);
         timings.patches += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let geo = self.transformer.geo.forward(&pyramid.points[l]);
+        timings.geo_embedding += t.elapsed().as_secs_f64();
         Ok(EncodedCloud {
             pyramid,
             backbone,
             fine_features,
             patches,
+            geo,
         })
     }
 
@@ -282,15 +293,15 @@ impl Model {
         let (px, py) = (&x.pyramid, &y.pyramid);
         let l = cfg.num_levels - 1;
         let mut transformer = TransformerTrace::default();
-        let (fx, fy, tt) = self.transformer.forward(
-            &px.points[l],
-            &py.points[l],
+        let t = Instant::now();
+        let (fx, fy) = self.transformer.forward(
+            &x.geo,
+            &y.geo,
             &x.backbone.encoder[l],
             &y.backbone.encoder[l],
             traced.then_some(&mut transformer),
         );
-        timings.geo_embedding += tt[0];
-        timings.transformer += tt[1];
+        timings.transformer += t.elapsed().as_secs_f64();
         let t = Instant::now();
         let (nx, ny, d) = (px.points[l].len(), py.points[l].len(), cfg.d_model);
         let coarse = coarse_matching(&fx, &fy, nx, ny, d, params.num_correspondences);
@@ -341,6 +352,7 @@ impl Trace {
             fine_features: e.fine_features,
             coarse_features,
             patches: e.patches,
+            geo: e.geo,
         };
         Self {
             clouds: [cloud(x, fx), cloud(y, fy)],

@@ -429,7 +429,7 @@ impl Registrar {
     /// let reg = Registrar::new(&ModelWeights::random(&ModelConfig::tiny(), 1))?;
     /// let opts = RegisterOptions::default().with_threads(1);
     /// let prepared = reg.prepare_with(&map, Cloud::Reference, &opts)?;
-    /// // every scan against the map reuses the map's thinning, pyramid, features and normals
+    /// // every scan against the map reuses the map's thinning, pyramid, features, embedding and normals
     /// let fast = reg.register_prepared(&prepared, &scan, &opts);
     /// let plain = reg.register_with(&map, &scan, &opts);
     /// match (fast, plain) {

@@ -723,8 +723,6 @@ pub struct Transformer {
 /// Intermediate results of the transformer, kept for parity checks.
 #[derive(Debug, Clone, Default)]
 pub struct TransformerTrace {
-    /// Geometric embeddings of X and Y.
-    pub geo: [Vec<f32>; 2],
     /// Features after each block, for X and Y.
     pub blocks: Vec<[Feats; 2]>,
 }
@@ -768,34 +766,29 @@ impl Transformer {
         o
     }
 
-    /// Coarse features `F_x, F_y` from superpoint positions and backbone features; optionally traced.
+    /// Coarse features `F_x, F_y` from the clouds' geometric embeddings ([`GeoEmbedding::forward`]) and
+    /// backbone features; optionally traced.
     pub fn forward(
         &self,
-        xs: &[Point],
-        ys: &[Point],
+        geo_x: &[f32],
+        geo_y: &[f32],
         fx: &Feats,
         fy: &Feats,
         trace: Option<&mut TransformerTrace>,
-    ) -> (Vec<f32>, Vec<f32>, [f64; 2]) {
-        let t0 = std::time::Instant::now();
-        let (gx, gy) = rayon::join(|| self.geo.forward(xs), || self.geo.forward(ys));
-        let t_geo = t0.elapsed().as_secs_f64();
-        let t1 = std::time::Instant::now();
+    ) -> (Vec<f32>, Vec<f32>) {
         let mut x = self.project_in(fx);
         let mut y = self.project_in(fy);
         let mut blocks = Vec::new();
         for b in &self.blocks {
-            b.forward(&mut x, &mut y, &gx, &gy);
+            b.forward(&mut x, &mut y, geo_x, geo_y);
             if trace.is_some() {
                 blocks.push([x.clone(), y.clone()]);
             }
         }
-        let out = (self.project_out(&x), self.project_out(&y));
         if let Some(t) = trace {
-            t.geo = [gx, gy];
             t.blocks = blocks;
         }
-        (out.0, out.1, [t_geo, t1.elapsed().as_secs_f64()])
+        (self.project_out(&x), self.project_out(&y))
     }
 }
 

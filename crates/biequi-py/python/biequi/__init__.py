@@ -267,11 +267,11 @@ class Registrar:
         return _register_on_dask(self, items, client, return_exceptions)
 
     def prepare(self, points: Any, role: str = "reference") -> PreparedCloud:
-        """Run every stage that depends on ``points`` alone (thinning, pyramid, features, normals) once,
-        for many :meth:`register` calls: a map registered against many scans, say. ``role``
-        (``"reference"`` or ``"source"``) only names the cloud in errors. Only this registrar can use it.
-        With ``voxel_size=None`` the cloud is prepared at its own estimate (``PreparedCloud.voxel_size``),
-        which the pairs it joins then use.
+        """Run every stage that depends on ``points`` alone (thinning, pyramid, features, geometric
+        embedding, normals) once, for many :meth:`register` calls: a map registered against many scans,
+        say. ``role`` (``"reference"`` or ``"source"``) only names the cloud in errors. Only this registrar
+        can use it. With ``voxel_size=None`` the cloud is prepared at its own estimate
+        (``PreparedCloud.voxel_size``), which the pairs it joins then use.
 
         Raises:
             InputError: as :meth:`register` for a bad cloud.
