@@ -662,10 +662,17 @@ impl Registrar {
             |t| self.prepared(source, Cloud::Source, &settings, t),
             &mut timings,
         );
-        let (x, y) = (x?, y?);
+        let (mut x, mut y) = (x?, y?);
         let mut best = self.look(&x, &y, &settings, opts, traced, &mut timings)?;
         let unsure = best.0.confidence.is_some_and(|c| c < settings.second_look);
         if unsure && settings.max_points > 0 {
+            // A cloud prepared for this call alone gives back its geometric embedding (the largest part of a
+            // big cloud's encoding) before the second look makes its own, so the two are never held at once.
+            for cloud in [&mut x, &mut y] {
+                if let Cow::Owned(p) = cloud {
+                    p.encoded.geo = Vec::new();
+                }
+            }
             let denser = Settings {
                 max_points: (settings.max_points as f64 * SECOND_LOOK_POINTS).round() as usize,
                 ..settings.clone()
