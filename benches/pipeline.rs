@@ -46,11 +46,16 @@ fn benches(c: &mut Criterion) {
     let by = pool.install(|| model.backbone.forward(&yc, &pyr_y));
     let (sx, sy) = (&pyr.points[l], &pyr_y.points[l]);
     let (gx, gy) = pool.install(|| (model.transformer.geo.forward(sx), model.transformer.geo.forward(sy)));
-    let (fx, fy) = pool.install(|| {
-        model
-            .transformer
-            .forward(&gx, &gy, &bx.encoder[l], &by.encoder[l], None)
-    });
+    // The whole transformer: both clouds' one-cloud start, then the blocks on the pair.
+    let transformer = || {
+        let tr = &model.transformer;
+        let (x0, y0) = (
+            tr.first_self_stage(&bx.encoder[l], &gx),
+            tr.first_self_stage(&by.encoder[l], &gy),
+        );
+        tr.forward(&x0, &y0, &gx, &gy, None)
+    };
+    let (fx, fy) = pool.install(transformer);
     let (nx, ny) = (sx.len(), sy.len());
     let z: Vec<f32> = (0..64 * 64).map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0).collect();
     g.bench_function("subsample", |b| {
@@ -68,15 +73,7 @@ fn benches(c: &mut Criterion) {
     g.bench_function("geo_embedding", |b| {
         b.iter(|| pool.install(|| model.transformer.geo.forward(sx)))
     });
-    g.bench_function("transformer", |b| {
-        b.iter(|| {
-            pool.install(|| {
-                model
-                    .transformer
-                    .forward(&gx, &gy, &bx.encoder[l], &by.encoder[l], None)
-            })
-        })
-    });
+    g.bench_function("transformer", |b| b.iter(|| pool.install(transformer)));
     g.bench_function("coarse_matching", |b| {
         b.iter(|| pool.install(|| coarse_matching(&fx, &fy, nx, ny, cfg.d_model, cfg.num_correspondences)))
     });

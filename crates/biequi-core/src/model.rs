@@ -7,6 +7,7 @@ use crate::backbone::{Backbone, BackboneOutput, Pyramid};
 use crate::config::ModelConfig;
 use crate::error::{Cloud, Error, Result, WeightsError};
 use crate::geometry::{patches, Point};
+use crate::layers::Feats;
 use crate::lgr::{local_to_global, LgrResult};
 use crate::matching::{coarse_matching, fine_matching, CoarseMatch, FineHead, FineMatch};
 use crate::transformer::{Transformer, TransformerTrace};
@@ -52,6 +53,9 @@ pub struct EncodedCloud {
     /// `(N_s, N_s, d_g)`: the geometric structure embedding of the superpoints (§5.2). The largest part of
     /// a big cloud's encoding (1,343 superpoints: 460 MB), and of its pair stages' time when not kept.
     pub geo: Vec<f32>,
+    /// The superpoints' features after the transformer's one-cloud start
+    /// ([`Transformer::first_self_stage`]).
+    pub first_self: Feats,
 }
 
 /// Everything one cloud went through.
@@ -103,14 +107,16 @@ pub struct Timings {
 }
 
 impl Timings {
-    /// The stages one cloud goes through alone (prepare to patches, and the geometric embedding).
-    fn per_cloud(&mut self) -> [&mut f64; 6] {
+    /// The stages one cloud goes through alone (prepare to patches, the geometric embedding and the
+    /// transformer's first self-attention).
+    fn per_cloud(&mut self) -> [&mut f64; 7] {
         [
             &mut self.prepare,
             &mut self.subsample,
             &mut self.knn,
             &mut self.backbone,
             &mut self.geo_embedding,
+            &mut self.transformer,
             &mut self.patches,
         ]
     }
@@ -227,12 +233,16 @@ impl Model {
         let t = Instant::now();
         let geo = self.transformer.geo.forward(&pyramid.points[l]);
         timings.geo_embedding += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let first_self = self.transformer.first_self_stage(&backbone.encoder[l], &geo);
+        timings.transformer += t.elapsed().as_secs_f64();
         Ok(EncodedCloud {
             pyramid,
             backbone,
             fine_features,
             patches,
             geo,
+            first_self,
         })
     }
 
@@ -295,10 +305,10 @@ impl Model {
         let mut transformer = TransformerTrace::default();
         let t = Instant::now();
         let (fx, fy) = self.transformer.forward(
+            &x.first_self,
+            &y.first_self,
             &x.geo,
             &y.geo,
-            &x.backbone.encoder[l],
-            &y.backbone.encoder[l],
             traced.then_some(&mut transformer),
         );
         timings.transformer += t.elapsed().as_secs_f64();

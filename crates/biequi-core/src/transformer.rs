@@ -678,16 +678,18 @@ impl Block {
 
     /// Update both clouds (parallel update semantics of §5.4).
     pub fn forward(&self, x: &mut Feats, y: &mut Feats, geo_x: &[f32], geo_y: &[f32]) {
-        rayon::join(
-            || {
-                self.self_attn.forward(x, geo_x);
-                self.self_ffn.forward(x);
-            },
-            || {
-                self.self_attn.forward(y, geo_y);
-                self.self_ffn.forward(y);
-            },
-        );
+        rayon::join(|| self.self_stage(x, geo_x), || self.self_stage(y, geo_y));
+        self.pair_stage(x, y);
+    }
+
+    /// (a) and its feed-forward layer: one cloud alone.
+    pub fn self_stage(&self, x: &mut Feats, geo: &[f32]) {
+        self.self_attn.forward(x, geo);
+        self.self_ffn.forward(x);
+    }
+
+    /// (b), (c) and (c)'s feed-forward layer, on both clouds after their [`Block::self_stage`].
+    pub fn pair_stage(&self, x: &mut Feats, y: &mut Feats) {
         let (x_pre, y_pre) = (x.clone(), y.clone());
         let ((sx, a_xy), (sy, a_yx)) = rayon::join(
             || self.cross_attn.forward(&x_pre.s, &y_pre.s, x_pre.n, y_pre.n),
@@ -766,21 +768,34 @@ impl Transformer {
         o
     }
 
-    /// Coarse features `F_x, F_y` from the clouds' geometric embeddings ([`GeoEmbedding::forward`]) and
-    /// backbone features; optionally traced.
+    /// The part of the transformer that sees one cloud alone: the input projection of its superpoint
+    /// features `f` and the first block's [`Block::self_stage`] (`geo`: its [`GeoEmbedding::forward`]).
+    pub fn first_self_stage(&self, f: &Feats, geo: &[f32]) -> Feats {
+        let mut x = self.project_in(f);
+        if let Some(b) = self.blocks.first() {
+            b.self_stage(&mut x, geo);
+        }
+        x
+    }
+
+    /// Coarse features `F_x, F_y` from the clouds' [`Transformer::first_self_stage`] outputs `x0, y0` and
+    /// geometric embeddings; optionally traced.
     pub fn forward(
         &self,
+        x0: &Feats,
+        y0: &Feats,
         geo_x: &[f32],
         geo_y: &[f32],
-        fx: &Feats,
-        fy: &Feats,
         trace: Option<&mut TransformerTrace>,
     ) -> (Vec<f32>, Vec<f32>) {
-        let mut x = self.project_in(fx);
-        let mut y = self.project_in(fy);
+        let (mut x, mut y) = (x0.clone(), y0.clone());
         let mut blocks = Vec::new();
-        for b in &self.blocks {
-            b.forward(&mut x, &mut y, geo_x, geo_y);
+        for (k, b) in self.blocks.iter().enumerate() {
+            if k == 0 {
+                b.pair_stage(&mut x, &mut y);
+            } else {
+                b.forward(&mut x, &mut y, geo_x, geo_y);
+            }
             if trace.is_some() {
                 blocks.push([x.clone(), y.clone()]);
             }
