@@ -171,7 +171,7 @@ impl GeoEmbedding {
         let rows = blk.len() / (n * dg);
         let last_dist_interval = dist_table.len() / (2 * dg) - 2;
         let dist_step = DIST_TABLE_STEP as f32;
-        let mut amax = vec![0.0f32; dg];
+        let mut picks: Vec<([f32; 4], [&[f32]; 4])> = Vec::with_capacity(ka);
         for ri in 0..rows {
             let i = ci * GEO_ROWS + ri;
             let dst = &mut blk[ri * n * dg..(ri + 1) * n * dg];
@@ -188,8 +188,11 @@ impl GeoEmbedding {
                 continue;
             }
             for j in 0..n {
-                amax.fill(f32::NEG_INFINITY);
                 let bj = [x[j][0] - x[i][0], x[j][1] - x[i][1], x[j][2] - x[i][2]];
+                // Each anchor's Hermite basis and table interval, then the channels' maximum over anchors
+                // in registers, CHANNELS at a time (a running maximum kept in memory compiled to a masked
+                // store that stalled the next anchor's load of the same channels).
+                picks.clear();
                 for &m in &anchors[i] {
                     let a = [x[m][0] - x[i][0], x[m][1] - x[i][1], x[m][2] - x[i][2]];
                     let b = bj;
@@ -210,17 +213,20 @@ impl GeoEmbedding {
                     };
                     let pos = (ang * tscale).clamp(0.0, ANGLE_TABLE_INTERVALS as f64);
                     let k = (pos as usize).min(ANGLE_TABLE_INTERVALS - 1);
-                    let [h00, h10, h01, h11] = hermite_basis((pos - k as f64) as f32, hstep);
-                    let [v0, d0, v1, d1] = interval(table, k, dg);
-                    for ((((mx, &a0), &a1), &b0), &b1) in amax.iter_mut().zip(v0).zip(v1).zip(d0).zip(d1) {
-                        let v = h00 * a0 + h10 * b0 + h01 * a1 + h11 * b1;
-                        if v > *mx {
-                            *mx = v;
+                    picks.push((hermite_basis((pos - k as f64) as f32, hstep), interval(table, k, dg)));
+                }
+                let out = &mut dst[j * dg..(j + 1) * dg];
+                for c0 in (0..dg).step_by(CHANNELS) {
+                    if c0 + CHANNELS <= dg {
+                        let mx = anchor_max::<CHANNELS>(&picks, c0);
+                        for (d, m) in out[c0..c0 + CHANNELS].iter_mut().zip(&mx) {
+                            *d += *m;
+                        }
+                    } else {
+                        for (c, d) in out.iter_mut().enumerate().skip(c0) {
+                            *d += anchor_max::<1>(&picks, c)[0];
                         }
                     }
-                }
-                for (d, v) in dst[j * dg..(j + 1) * dg].iter_mut().zip(&amax) {
-                    *d += *v;
                 }
             }
         }
@@ -264,6 +270,24 @@ fn tabulate(proj: &Linear, omega: &[f32], ks: std::ops::Range<usize>, step: f64)
             value.into_iter().chain(slope).map(|v| v as f32)
         })
         .collect()
+}
+
+/// Channels of the angular embedding's maximum over anchors computed together (one AVX2 register).
+const CHANNELS: usize = 8;
+
+/// Channels `c0..c0 + W` of the Hermite-interpolated rows `picks` (basis, interval), their maximum over
+/// the picks in order (as `if v > max { max = v }` from −∞).
+#[inline(always)]
+fn anchor_max<const W: usize>(picks: &[([f32; 4], [&[f32]; 4])], c0: usize) -> [f32; W] {
+    let mut mx = [f32::NEG_INFINITY; W];
+    for ([h00, h10, h01, h11], [v0, d0, v1, d1]) in picks {
+        let (v0, d0, v1, d1) = (&v0[c0..c0 + W], &d0[c0..c0 + W], &v1[c0..c0 + W], &d1[c0..c0 + W]);
+        for t in 0..W {
+            let v = h00 * v0[t] + h10 * d0[t] + h01 * v1[t] + h11 * d1[t];
+            mx[t] = if v > mx[t] { v } else { mx[t] };
+        }
+    }
+    mx
 }
 
 /// Value and derivative at both ends of interval `k` of a [`tabulate`]d table: `[v_k, d_k, v_k+1, d_k+1]`.
