@@ -315,6 +315,23 @@ pub fn vectors_from_nc3(v: &[f32], c: usize) -> Vec<f32> {
 
 /// Softmax of one row in place (max-subtracted, sum in f32 sequentially).
 pub fn softmax_row(x: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if use_avx2() {
+        // SAFETY: the CPU supports AVX2 and FMA (`use_avx2` checked it at runtime).
+        return unsafe { softmax_row_avx2(x) };
+    }
+    softmax_row_body(x)
+}
+
+/// [`softmax_row`] with 8-wide exponentials; bitwise the baseline (no FMA contraction, same order).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn softmax_row_avx2(x: &mut [f32]) {
+    softmax_row_body(x)
+}
+
+#[inline(always)]
+fn softmax_row_body(x: &mut [f32]) {
     let m = x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     for v in x.iter_mut() {
         *v = exp_f32(*v - m);
@@ -455,6 +472,20 @@ mod tests {
             assert!(
                 (ln_positive_f64(s) - s.ln()).abs() <= 4.0 * f64::EPSILON * s.ln().abs(),
                 "ln {s}"
+            );
+        }
+    }
+
+    #[test]
+    fn softmax_row_dispatch_is_bitwise_the_baseline() {
+        for (len, seed) in [(1, 1), (7, 2), (170, 3), (1343, 4)] {
+            let row: Vec<f32> = rand_vec(len, seed).iter().map(|v| 30.0 * v).collect();
+            let (mut a, mut b) = (row.clone(), row);
+            softmax_row(&mut a);
+            softmax_row_body(&mut b);
+            assert_eq!(
+                a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                b.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
             );
         }
     }
