@@ -38,8 +38,8 @@ pub struct RunParams {
 }
 
 /// The stages of one cloud that need no other cloud: levels and neighbourhoods, backbone, fine features,
-/// patches and the superpoints' geometric embedding ([`Model::encode`]; a [`crate::PreparedCloud`] keeps
-/// them).
+/// patches, the superpoints' geometric embedding and the transformer's one-cloud start ([`Model::encode`];
+/// a [`crate::PreparedCloud`] keeps them).
 #[derive(Debug, Clone)]
 pub struct EncodedCloud {
     /// Levels and neighbourhoods.
@@ -108,7 +108,7 @@ pub struct Timings {
 
 impl Timings {
     /// The stages one cloud goes through alone (prepare to patches, the geometric embedding and the
-    /// transformer's first self-attention).
+    /// transformer's one-cloud start).
     fn per_cloud(&mut self) -> [&mut f64; 7] {
         [
             &mut self.prepare,
@@ -211,8 +211,8 @@ impl Model {
     }
 
     /// The stages of the forward pass that see one cloud only, on `p` in model units (centred, scaled):
-    /// pyramid ([`Error::TooFewPoints`] when a level is too small), backbone, fine features, patches and
-    /// the geometric embedding. Adds their seconds to `timings`.
+    /// pyramid ([`Error::TooFewPoints`] when a level is too small), backbone, fine features, patches, the
+    /// geometric embedding and [`Transformer::first_self_stage`]. Adds their seconds to `timings`.
     pub fn encode(&self, p: &[Point], cloud: Cloud, timings: &mut Timings) -> Result<EncodedCloud> {
         let cfg = &self.config;
         let t = Instant::now();
