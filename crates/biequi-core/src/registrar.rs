@@ -858,7 +858,9 @@ struct Settings {
 
 /// One cloud after every stage that depends on it alone ([`Registrar::prepare_with`]); either cloud of
 /// [`Registrar::register_prepared`], any number of times. It holds the thinned cloud (at most `max_points`
-/// points) and the first round of thinning's points, which a second look re-caps, not the raw input.
+/// points) and the first round of thinning's points, which a second look re-caps, not the raw input. Its
+/// largest part is the superpoints' geometric embedding, `N_s² × d_g` floats: about 9 MB for a 3DMatch
+/// fragment's 190 superpoints, 460 MB for a whole 3M-point room's 1,343.
 #[derive(Debug, Clone)]
 pub struct PreparedCloud {
     frame: Prepared,
