@@ -90,7 +90,7 @@ pub struct Timings {
     pub backbone: f64,
     /// Geometric structure embedding (one cloud's stage: a prepared cloud has it).
     pub geo_embedding: f64,
-    /// Transformer blocks and projections.
+    /// Transformer blocks and projections (the one-cloud start is a prepared cloud's, like the embedding).
     pub transformer: f64,
     /// Coarse matching.
     pub coarse_matching: f64,

@@ -271,8 +271,8 @@ class Registrar:
         embedding, normals) once, for many :meth:`register` calls: a map registered against many scans,
         say. ``role`` (``"reference"`` or ``"source"``) only names the cloud in errors. Only this registrar
         can use it. With ``voxel_size=None`` the cloud is prepared at its own estimate
-        (``PreparedCloud.voxel_size``), which the pairs it joins then use. It holds the superpoints' geometric
-        embedding: about 9 MB for a 3DMatch fragment, 460 MB for a whole 3M-point room.
+        (``PreparedCloud.voxel_size``), which the pairs it joins then use. The embedding it keeps takes about
+        9 MB for a 3DMatch fragment, 460 MB for a whole 3M-point room.
 
         Raises:
             InputError: as :meth:`register` for a bad cloud.
