@@ -21,7 +21,8 @@ use clap::{Args, Parser, Subcommand};
     name = "biequi",
     version,
     after_help = "\
-Exit codes: 0 success, 2 usage or input error, 3 confidence below --min-confidence, 1 otherwise.
+Exit codes: 0 success, 2 usage or input error, 3 confidence below --min-confidence, 1 otherwise
+(register with several sources: the code of the first that failed, else 3 if any was below).
 Point cloud files: .ply (ascii, binary little/big endian), .pcd (ascii, binary), .xyz/.txt/.csv, .npy (N×3)."
 )]
 struct Cli {
@@ -31,7 +32,7 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Register SRC onto REF and print T_ref_src (x_ref = R·x_src + t).
+    /// Register SRC onto REF and print T_ref_src (x_ref = R·x_src + t); several SRC: each onto REF in turn.
     Register(register::RegisterArgs),
     /// Evaluate on a 3DMatch-layout dataset (registration recall with gt.log/gt.info).
     Eval(eval::EvalArgs),
@@ -125,15 +126,34 @@ impl std::fmt::Display for LowConfidence {
 
 impl std::error::Error for LowConfidence {}
 
+/// `register` with several sources, some of which failed or fell below `--min-confidence` (each reported
+/// as it happened): the exit code of the first that failed, else 3.
+#[derive(Debug)]
+pub struct BatchFailed {
+    pub code: u8,
+    pub message: String,
+}
+
+impl std::fmt::Display for BatchFailed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.message)
+    }
+}
+
+impl std::error::Error for BatchFailed {}
+
 /// Shorthand: an [`InputError`] as an `anyhow::Error`.
 pub fn input_error(msg: impl Into<String>) -> anyhow::Error {
     InputError(msg.into()).into()
 }
 
 /// Exit code of an error: 2 for usage/input errors, 3 for a low confidence, 1 otherwise.
-fn exit_code(e: &anyhow::Error) -> u8 {
+pub fn exit_code(e: &anyhow::Error) -> u8 {
     use biequi_core::Error as E;
     for cause in e.chain() {
+        if let Some(b) = cause.downcast_ref::<BatchFailed>() {
+            return b.code;
+        }
         if cause.is::<LowConfidence>() {
             return 3;
         }
@@ -197,7 +217,7 @@ fn main() -> ExitCode {
 
 /// The error and its causes joined by ": " on one line, without a backtrace. A cause whose text the
 /// message already holds is skipped: errors that print their source would otherwise repeat it.
-fn one_line(e: &anyhow::Error) -> String {
+pub fn one_line(e: &anyhow::Error) -> String {
     let mut msg = String::new();
     for cause in e.chain() {
         let text = cause.to_string().replace('\n', " ");

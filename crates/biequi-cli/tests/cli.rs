@@ -556,6 +556,105 @@ fn synth_print_config() {
 }
 
 /// The tiny golden model with a confidence model of constant probability σ(`bias`) (one zero-weight input).
+/// `value` without the keys that hold seconds.
+fn without_times(mut value: serde_json::Value) -> serde_json::Value {
+    for key in ["timings", "read_seconds", "load_seconds"] {
+        value.as_object_mut().unwrap().remove(key);
+    }
+    value
+}
+
+#[test]
+fn register_several_sources_one_line_each_as_single_runs_give_them() {
+    let d = tempfile::tempdir().unwrap();
+    let (rp, sp, _) = write_pair(d.path());
+    // A second source: the golden source moved rigidly, so that its result differs from the first.
+    let (_, y, _) = golden();
+    let moved: Vec<[f64; 3]> = y.iter().map(|p| [p[1] + 0.3, -p[0], p[2] - 0.1]).collect();
+    let sp2 = d.path().join("moved.npy");
+    biequi_io::write_npy(&sp2, &moved).unwrap();
+    let missing = d.path().join("nope.ply");
+    let w = tiny();
+    let single = |src: &Path| {
+        let o = biequi(&[
+            "register",
+            s(&rp),
+            s(src),
+            "--weights",
+            s(&w),
+            "--json",
+            "--threads",
+            "2",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        without_times(serde_json::from_slice(&o.stdout).unwrap())
+    };
+    let o = biequi(&[
+        "register",
+        s(&rp),
+        s(&sp),
+        s(&missing),
+        s(&sp2),
+        "--weights",
+        s(&w),
+        "--json",
+        "--threads",
+        "2",
+    ]);
+    // The missing file is reported, the others still registered; the exit code is the failure's.
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let e = stderr(&o);
+    assert!(e.contains("nope.ply") && e.contains("1 of 3 sources failed"), "{e}");
+    let lines: Vec<serde_json::Value> = String::from_utf8(o.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("one JSON object per line"))
+        .collect();
+    assert_eq!(lines.len(), 3);
+    assert_eq!(without_times(lines[0].clone()), single(&sp));
+    assert_eq!(lines[1]["source"]["path"], s(&missing));
+    assert!(lines[1]["error"].as_str().unwrap().contains("No such file"));
+    assert_eq!(without_times(lines[2].clone()), single(&sp2));
+    assert_ne!(lines[0]["t_ref_src"], lines[2]["t_ref_src"]);
+    // Text output: one block per source under its name; options for a single pair are refused.
+    let o = biequi(&["register", s(&rp), s(&sp), s(&sp2), "--weights", s(&w)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let out = String::from_utf8(o.stdout).unwrap();
+    assert_eq!(out.matches("T_ref_src").count(), 2, "{out}");
+    assert!(out.contains("(2 of 2)"), "{out}");
+    let tf = d.path().join("T.txt");
+    input_error(
+        &biequi(&["register", s(&rp), s(&sp), s(&sp2), "--out-transform", s(&tf)]),
+        &["--out-transform takes a single SRC, got 2"],
+    );
+    assert!(!tf.exists());
+    // Below --min-confidence: every result printed and flagged, exit 3 with a count.
+    let wc = tiny_with_confidence(d.path(), -5.0);
+    let o = biequi(&[
+        "register",
+        s(&rp),
+        s(&sp),
+        s(&sp2),
+        "--weights",
+        s(&wc),
+        "--json",
+        "--min-confidence",
+        "0.5",
+    ]);
+    assert_eq!(o.status.code(), Some(3), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("2 of 2 registrations below --min-confidence 0.5"),
+        "{}",
+        stderr(&o)
+    );
+    let flagged = String::from_utf8(o.stdout)
+        .unwrap()
+        .lines()
+        .filter(|l| l.contains(r#""below_min_confidence":true"#))
+        .count();
+    assert_eq!(flagged, 2);
+}
+
 fn tiny_with_confidence(dir: &Path, bias: f64) -> PathBuf {
     let (tensors, mut meta) = biequi_core::weights::read_any(&std::fs::read(tiny()).unwrap()).unwrap();
     let tensors = tensors
