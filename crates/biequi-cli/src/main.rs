@@ -2,7 +2,8 @@
 //!
 //! Exit codes: 0 success, 2 a usage or input error (a one-line message naming the file and the
 //! problem), 3 a registration whose confidence is below `register --min-confidence`, 1 anything else
-//! (e.g. a registration that found no correspondences).
+//! (e.g. a registration that found no correspondences). `register` with several sources tries every one and
+//! exits with the code of the first that failed, else 3 if any fell below `--min-confidence`.
 
 mod eval;
 mod metrics;
