@@ -158,6 +158,9 @@ def main(argv=None):
     p.add_argument("--stop-at", type=int, default=0,
                    help="checkpoint and exit when the run reaches this step (0: run to the end); a rerun of the same "
                         "command resumes and stops at the same step, so a run can be built in legs")
+    p.add_argument("--stop-seconds", type=float, default=0,
+                   help="checkpoint, export a snapshot and exit once this invocation has run this long (0: no limit); "
+                        "for a training burst on a lent machine (scripts/gpu-burst)")
     p.add_argument("--seed", type=int, default=7351)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--device", default="cpu")
@@ -228,6 +231,8 @@ def main(argv=None):
         atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "state": state,
                      "rng": torch.random.get_rng_state(), "config": config.to_json(), "args": vars(args)}, ckpt)
 
+    exported = [-1]  # the step of the last export
+
     def evaluate_and_export(epoch, running):
         """Validation recall, `best.safetensors` when it is the best so far, `last.safetensors` always."""
         record = {"epoch": epoch, "step": state["step"], "wall_s": state["wall_s"]}
@@ -248,9 +253,11 @@ def main(argv=None):
         log.write(json.dumps(record) + "\n")
         log.flush()
         print(json.dumps(record), file=sys.stderr)
+        exported[0] = state["step"]
 
     model.train()
     steps_here = 0
+    started = time.time()
     if args.stop_at and state["step"] >= args.stop_at:
         print(f"at step {state['step']}, not before --stop-at {args.stop_at}: nothing to do", file=sys.stderr)
         return
@@ -294,7 +301,10 @@ def main(argv=None):
             steps_here += 1
             if args.val_every and state["step"] % args.val_every == 0 and state["position"] < len(pairs):
                 evaluate_and_export(epoch, running)
-            stopping = steps_here == args.stop_after or state["step"] == args.stop_at
+            out_of_time = args.stop_seconds and time.time() - started >= args.stop_seconds
+            stopping = steps_here == args.stop_after or state["step"] == args.stop_at or out_of_time
+            if out_of_time and exported[0] != state["step"]:
+                evaluate_and_export(epoch, running)
             if state["step"] % args.checkpoint_every == 0 or stopping:
                 log.flush()
                 save_checkpoint()

@@ -147,3 +147,14 @@ def test_extra_data_is_mixed_in_with_its_repeats(dataset, tmp_path):
         run(dataset, tmp_path / "clash", "--extra-data", str(dataset))
     with pytest.raises(SystemExit, match="REPEATS"):
         run(dataset, tmp_path / "bad", "--extra-data", f"{extra}:0")
+
+
+def test_stop_seconds_exports_the_last_step(dataset, tmp_path):
+    """A time budget ends the run after the step that used it up, with that step's snapshot and checkpoint,
+    and a rerun resumes from there."""
+    out = tmp_path / "burst"
+    run(dataset, out, "--stop-seconds", "1e-9")
+    assert max(losses(out)) == 1, "the first step ends a budget already spent"
+    assert (out / "snapshots" / "step-000001.safetensors").exists()
+    run(dataset, out)
+    assert sorted(losses(out)) == [1, 2, 3, 4]
