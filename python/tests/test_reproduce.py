@@ -52,6 +52,8 @@ def test_each_leg_starts_from_an_earlier_legs_output(tmp_path):
             if "init_weights" in f:
                 assert run not in reached, "only a fresh run directory starts from weights"
                 assert f["init_weights"] in written, f"{f['init_weights']} is written before it is read"
+            if "extra_data" in f:
+                assert f["extra_data"].rsplit(":", 1)[0] in written, "the real fragments are made before a leg reads them"
             reached[run] = stop
             # The trainer writes a snapshot at every validation: every N steps and at each epoch's end (only the
             # meshes run's epoch ends are read, and only they are counted).
@@ -61,6 +63,8 @@ def test_each_leg_starts_from_an_earlier_legs_output(tmp_path):
         elif "--average" in step:
             inputs = step[step.index("--average") + 1:step.index("--out")]
             assert all(p in written for p in inputs), inputs
+            written.add(step[step.index("--out") + 1])
+        elif "biequi_ref.tum" in step:
             written.add(step[step.index("--out") + 1])
         elif step[0] == "cp":
             assert step[1] in written
