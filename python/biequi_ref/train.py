@@ -231,10 +231,11 @@ def main(argv=None):
         atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "state": state,
                      "rng": torch.random.get_rng_state(), "config": config.to_json(), "args": vars(args)}, ckpt)
 
-    exported = [-1]  # the step of the last export
+    exported_at = -1  # the step of the last export
 
     def evaluate_and_export(epoch, running):
         """Validation recall, `best.safetensors` when it is the best so far, `last.safetensors` always."""
+        nonlocal exported_at
         record = {"epoch": epoch, "step": state["step"], "wall_s": state["wall_s"]}
         if val_pairs:
             record.update(validate(model, val_pairs, val_cache))
@@ -253,7 +254,7 @@ def main(argv=None):
         log.write(json.dumps(record) + "\n")
         log.flush()
         print(json.dumps(record), file=sys.stderr)
-        exported[0] = state["step"]
+        exported_at = state["step"]
 
     model.train()
     steps_here = 0
@@ -303,7 +304,7 @@ def main(argv=None):
                 evaluate_and_export(epoch, running)
             out_of_time = args.stop_seconds and time.time() - started >= args.stop_seconds
             stopping = steps_here == args.stop_after or state["step"] == args.stop_at or out_of_time
-            if out_of_time and exported[0] != state["step"]:
+            if out_of_time and exported_at != state["step"]:
                 evaluate_and_export(epoch, running)
             if state["step"] % args.checkpoint_every == 0 or stopping:
                 log.flush()

@@ -198,65 +198,72 @@ fn below_min(a: &RegisterArgs, r: &Registration) -> Option<crate::LowConfidence>
 /// Every source onto the reference `x` in turn. The reference is prepared once per voxel size: the
 /// automatic size is the pair's, as a single-source call estimates it (indoor scans in metres all get the
 /// model's own), so that every result is bit for bit the one `register REF SRC` gives. A source that
-/// fails is reported and the rest still run.
+/// fails is reported and the rest still run; a reference that cannot be prepared ends the run.
 fn run_batch(a: &RegisterArgs, reg: &Registrar, label: &str, x: &[[f64; 3]], load_s: f64) -> anyhow::Result<()> {
     let opts = options(&a.model);
     let model_voxel = reg.model().config.voxel_size;
     let mut prepared: Vec<(f64, PreparedCloud)> = Vec::new();
     let (mut failed, mut below) = (Vec::new(), 0usize);
+    let mut fail = |source: &Path, e: anyhow::Error| {
+        let msg = crate::one_line(&e);
+        eprintln!("biequi: error: {msg}");
+        if a.json {
+            println!("{}", serde_json::json!({ "source": { "path": source }, "error": msg }));
+        }
+        failed.push(crate::exit_code(&e));
+    };
     for (k, source) in a.sources.iter().enumerate() {
         let t = Instant::now();
-        let result = read_cloud(source, a.json).and_then(|y| {
-            let read_s = t.elapsed().as_secs_f64();
-            let voxel = a
-                .model
-                .voxel_size
-                .0
-                .unwrap_or_else(|| biequi_core::voxel::auto_voxel_size(x, &y, model_voxel).unwrap_or(model_voxel));
-            let opts = opts.clone().with_voxel_size(voxel);
-            let at = match prepared.iter().position(|(v, _)| *v == voxel) {
-                Some(i) => i,
-                None => {
-                    let p = reg
-                        .prepare_with(x, Cloud::Reference, &opts)
-                        .with_context(|| format!("preparing {}", a.reference.display()))?;
-                    prepared.push((voxel, p));
-                    prepared.len() - 1
-                }
-            };
-            let r = reg
-                .register_prepared(&prepared[at].1, &y[..], &opts)
-                .with_context(|| format!("registering {} onto {}", source.display(), a.reference.display()))?;
-            Ok((r, y.len(), read_s))
-        });
-        match result {
-            Ok((r, n, read_s)) => {
-                let low = below_min(a, &r).is_some();
-                below += low as usize;
-                let out = Outcome {
-                    source,
-                    points: [x.len(), n],
-                    r: &r,
-                    below: low,
-                    read_s,
-                    load_s,
-                };
-                if a.json {
-                    println!("{}", serde_json::to_string(&out.json(a, label))?);
-                } else {
-                    println!("== {} ({} of {})", source.display(), k + 1, a.sources.len());
-                    out.print(a, label);
-                    println!();
-                }
-            }
+        let y = match read_cloud(source, a.json) {
+            Ok(y) => y,
             Err(e) => {
-                let msg = crate::one_line(&e);
-                eprintln!("biequi: error: {msg}");
-                if a.json {
-                    println!("{}", serde_json::json!({ "source": { "path": source }, "error": msg }));
-                }
-                failed.push(crate::exit_code(&e));
+                fail(source, e);
+                continue;
             }
+        };
+        let read_s = t.elapsed().as_secs_f64();
+        let voxel = a
+            .model
+            .voxel_size
+            .0
+            .unwrap_or_else(|| biequi_core::voxel::auto_voxel_size(x, &y, model_voxel).unwrap_or(model_voxel));
+        let opts = opts.clone().with_voxel_size(voxel);
+        let at = match prepared.iter().position(|(v, _)| *v == voxel) {
+            Some(i) => i,
+            None => {
+                let p = reg
+                    .prepare_with(x, Cloud::Reference, &opts)
+                    .with_context(|| format!("preparing {}", a.reference.display()))?;
+                prepared.push((voxel, p));
+                prepared.len() - 1
+            }
+        };
+        let r = match reg
+            .register_prepared(&prepared[at].1, &y[..], &opts)
+            .with_context(|| format!("registering {} onto {}", source.display(), a.reference.display()))
+        {
+            Ok(r) => r,
+            Err(e) => {
+                fail(source, e);
+                continue;
+            }
+        };
+        let low = below_min(a, &r).is_some();
+        below += low as usize;
+        let out = Outcome {
+            source,
+            points: [x.len(), y.len()],
+            r: &r,
+            below: low,
+            read_s,
+            load_s,
+        };
+        if a.json {
+            println!("{}", serde_json::to_string(&out.json(a, label))?);
+        } else {
+            println!("== {} ({} of {})", source.display(), k + 1, a.sources.len());
+            out.print(a, label);
+            println!();
         }
     }
     let n = a.sources.len();

@@ -628,6 +628,14 @@ fn register_several_sources_one_line_each_as_single_runs_give_them() {
         &["--out-transform takes a single SRC, got 2"],
     );
     assert!(!tf.exists());
+    // A reference that cannot be prepared ends the run once, whatever the sources.
+    let line: Vec<[f64; 3]> = (0..500).map(|i| [i as f64 * 0.01, 0.0, 0.0]).collect();
+    let bad_ref = d.path().join("line.npy");
+    biequi_io::write_npy(&bad_ref, &line).unwrap();
+    input_error(
+        &biequi(&["register", s(&bad_ref), s(&sp), s(&sp2), "--weights", s(&w)]),
+        &["preparing", "line.npy", "collinear"],
+    );
     // Below --min-confidence: every result printed and flagged, exit 3 with a count.
     let wc = tiny_with_confidence(d.path(), -5.0);
     let o = biequi(&[
